@@ -1,0 +1,119 @@
+"""Rendering for people: rich progress bars while a run is driven, tables after."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from orchestrator.progress import IterationSummary
+
+console = Console()
+errors = Console(stderr=True)
+
+
+def fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def per_feature_table(title: str, rows: Mapping[str, Mapping[str, Any]], features: Iterable[str]) -> Table:
+    """One row per quantity (w, alpha, ...), one column per feature."""
+    names = list(features)
+    table = Table(title=title, title_justify="left")
+    table.add_column("")
+    for name in names:
+        table.add_column(name, justify="right")
+    for label, values in rows.items():
+        table.add_row(label, *(fmt(values.get(name, "")) for name in names))
+    return table
+
+
+class StepsPerSecond(TextColumn):
+    """Timesteps per second of a training bar, from its completed count and elapsed time."""
+
+    def __init__(self) -> None:
+        super().__init__("")
+
+    def render(self, task: Any) -> Any:
+        from rich.text import Text
+
+        if task.total is None or task.fields.get("kind") != "job" or not task.elapsed:
+            return Text("")
+        return Text(f"{task.completed / task.elapsed:,.0f} steps/s", style="cyan")
+
+
+class RichReporter:
+    """Progress bars: one per running job (timesteps, steps/s, ETA) and one for the run."""
+
+    def __init__(self, *, iterations: int, out: Console | None = None) -> None:
+        self.console = out or console
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            StepsPerSecond(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=self.console,
+            transient=False,
+        )
+        self.run_task = self.progress.add_task("run: pool initialisation", total=iterations, kind="run")
+        self.jobs: dict[int, TaskID] = {}
+        self.started = time.monotonic()
+
+    def __enter__(self) -> RichReporter:
+        self.progress.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.stop()
+
+    def stage(self, text: str, *, jobs: int) -> None:
+        self.progress.update(self.run_task, description=f"run: {text}")
+        self.console.log(f"{text}: {jobs} job(s) to run")
+
+    def job_progress(self, key: int, label: str, done: int, total: int) -> None:
+        if key not in self.jobs:
+            self.jobs[key] = self.progress.add_task(label, total=total, kind="job")
+        self.progress.update(self.jobs[key], completed=done, total=total)
+
+    def job_finished(self, key: int, label: str, *, ok: bool, message: str = "") -> None:
+        task = self.jobs.pop(key, None)
+        if task is not None:
+            self.progress.remove_task(task)
+        if ok:
+            self.console.log(f"[green]done[/] {label}")
+        else:
+            self.console.log(f"[red]failed[/] {label}: {message}")
+
+    def iteration(self, summary: IterationSummary) -> None:
+        self.progress.update(self.run_task, completed=summary.index + 1)
+        rows: dict[str, Mapping[str, Any]] = {
+            "w_t": summary.weights,
+            "alpha_t": summary.alphas,
+            "|SV_k|": summary.support_counts,
+            "gamma_k": summary.gamma_per_feature,
+            "w_t+1": summary.weights_next,
+        }
+        title = (
+            f"iteration {summary.index + 1}/{summary.iterations}  gamma = {summary.gamma:.3f}  "
+            f"return of the chosen learner = {summary.chosen_return:.1f}"
+        )
+        self.console.print(per_feature_table(title, rows, summary.weights))
+
+    def log(self, text: str) -> None:
+        self.console.log(text)

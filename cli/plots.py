@@ -1,0 +1,57 @@
+"""`minsub-orch plot`: features and return per iteration, seeds as bands, and gamma (the
+proposal's Figures 6 and 7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_run(status: dict[str, Any], candidates: list[dict[str, Any]], path: Path) -> None:
+    """One panel per feature, one for the env return, one for gamma; x = iteration.
+
+    The line is the chosen learner; the band spans all of the iteration's candidates (seeds).
+    Features are in normalised cost units (lower is better).
+    """
+    features: list[str] = status["features"]
+    done = [it for it in status["iterations"] if it["state"] == "updated"]
+    if not done:
+        raise ValueError(f"run {status['id']} has no finished iteration to plot yet")
+    xs = np.array([it["index"] for it in done])
+    panels = [*features, "return", "gamma"]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.2), squeeze=False)
+    for ax, panel in zip(axes[0], panels, strict=True):
+        if panel == "gamma":
+            ax.plot(xs, [it["gamma"] for it in done], "o-", label="gamma (tol)")
+            ax.plot(xs, [it["gamma_exact"] for it in done], "s--", alpha=0.6, label="gamma exact")
+            ax.set_ylim(-0.05, 1.05)
+            ax.legend(fontsize=7)
+        else:
+            per_it: dict[int, list[float]] = {}
+            for c in candidates:
+                value = c["return"] if panel == "return" else (c["features"] or {}).get(panel)
+                if value is not None:
+                    per_it.setdefault(c["iteration"], []).append(value)
+            chosen = [
+                it["chosen_return"] if panel == "return" else it["learner_features"][panel]
+                for it in done
+            ]
+            lo = [min(per_it.get(x, [np.nan])) for x in xs]
+            hi = [max(per_it.get(x, [np.nan])) for x in xs]
+            ax.fill_between(xs, lo, hi, alpha=0.25, label="candidates")
+            ax.plot(xs, chosen, "o-", label="chosen learner")
+            ax.legend(fontsize=7)
+        ax.set_title(panel if panel in ("return", "gamma") else f"{panel} (cost / s)")
+        ax.set_xlabel("iteration")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"run {status['id']} ({status['env_id']})")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,99 @@
+"""Engines, the one session scope for writes, and the read-only connection for queries.
+
+SQLite gets WAL, a busy timeout and foreign keys (DESIGN.md); any other SQLAlchemy URL is used
+as given.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+DEFAULT_DB_URL = "sqlite:///minsub.db"
+BUSY_TIMEOUT_MS = 30_000
+
+
+def resolve_url(url: str | None) -> str:
+    """`--db` if given, else `$MINSUB_DB`, else `./minsub.db`; a bare path means SQLite."""
+    chosen = url or os.environ.get("MINSUB_DB") or DEFAULT_DB_URL
+    if "://" not in chosen:
+        chosen = f"sqlite:///{chosen}"
+    return chosen
+
+
+def is_sqlite(url: str) -> bool:
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def _sqlite_pragmas(dbapi_conn: sqlite3.Connection, _record: Any) -> None:
+    cursor = dbapi_conn.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")
+    cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.execute("PRAGMA synchronous=NORMAL")
+    cursor.close()
+
+
+def make_engine(url: str | None = None) -> Engine:
+    """A read-write engine for `url` (see `resolve_url`)."""
+    resolved = resolve_url(url)
+    if is_sqlite(resolved):
+        database = make_url(resolved).database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(resolved, connect_args={"timeout": BUSY_TIMEOUT_MS / 1000})
+        event.listen(engine, "connect", _sqlite_pragmas)
+        return engine
+    return create_engine(resolved, pool_pre_ping=True)
+
+
+def make_readonly_engine(url: str | None = None) -> Engine:
+    """An engine on which no statement can change the database.
+
+    SQLite is opened with `mode=ro` and `PRAGMA query_only`; other backends get a read-only
+    transaction on every connection.
+    """
+    resolved = resolve_url(url)
+    if is_sqlite(resolved):
+        database = make_url(resolved).database or ""
+        if not Path(database).exists():
+            raise FileNotFoundError(f"database {database!r} does not exist")
+        uri = f"file:{Path(database).resolve()}?mode=ro"
+
+        def connect() -> sqlite3.Connection:
+            conn = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_MS / 1000)
+            conn.execute("PRAGMA query_only=ON")
+            conn.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+            return conn
+
+        return create_engine("sqlite://", creator=connect)
+    engine = create_engine(resolved, pool_pre_ping=True)
+
+    @event.listens_for(engine, "begin")
+    def _read_only(conn: Any) -> None:
+        conn.exec_driver_sql("SET TRANSACTION READ ONLY")
+
+    return engine
+
+
+@contextmanager
+def session_scope(engine: Engine) -> Iterator[Session]:
+    """The one way to write: commits on success, rolls back on any exception."""
+    factory = sessionmaker(bind=engine, expire_on_commit=False)
+    session = factory()
+    try:
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()

@@ -1,0 +1,225 @@
+"""SQLAlchemy 2.0 typed models: the whole state of every run (DESIGN.md, "Data flow").
+
+Per-feature and per-component values (weights, alphas, costs) are JSON objects keyed by name, so a
+run with any feature set fits the same schema and SQL users read them with `json_extract`
+(SQLite) or `->>` (PostgreSQL); see docs/SQL.md.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import JSON, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC).replace(tzinfo=None)
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class Run(Base):
+    """One MinSub experiment: its config, seed, feature scales and lifecycle state."""
+
+    __tablename__ = "runs"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str | None] = mapped_column(String(200))
+    state: Mapped[str] = mapped_column(String(20), default="created")
+    """created | pool_init | running | done | failed | interrupted"""
+    config: Mapped[dict[str, Any]]
+    seed: Mapped[int]
+    env_id: Mapped[str] = mapped_column(String(200))
+    features: Mapped[list[Any]]
+    scales: Mapped[list[Any] | None] = mapped_column(JSON)
+    versions: Mapped[dict[str, Any]]
+    message: Mapped[str | None] = mapped_column(Text)
+    best_model_id: Mapped[int | None]
+    """the run's result (ALGORITHM.md section 5); no foreign key, to keep the schema acyclic"""
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+    iterations: Mapped[list[Iteration]] = relationship(
+        back_populates="run", order_by="Iteration.index"
+    )
+
+
+class Iteration(Base):
+    """One MinSub iteration t (ALGORITHM.md section 5): inputs, chosen learner, update, metrics.
+
+    The row is created with `w`, `alpha` and `eta` when its candidate jobs are scheduled
+    (state `training`); the rest is written in the one transaction that applies the update
+    (state `updated`).
+    """
+
+    __tablename__ = "iterations"
+    __table_args__ = (UniqueConstraint("run_id", "index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    index: Mapped[int]
+    state: Mapped[str] = mapped_column(String(20), default="training")
+    weights: Mapped[dict[str, Any]]
+    alphas: Mapped[dict[str, Any]]
+    eta: Mapped[float]
+    parent_model_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
+    chosen_model_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
+    chosen_candidate: Mapped[int | None]
+    learner_features: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    subdominance: Mapped[float | None]
+    weights_next: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    alphas_next: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    support_counts: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    support_counts_next: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    gamma: Mapped[float | None]
+    gamma_exact: Mapped[float | None]
+    gamma_strict: Mapped[float | None]
+    gamma_per_feature: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    return_mean: Mapped[float | None]
+    return_std: Mapped[float | None]
+    return_iqm: Mapped[float | None]
+    chosen_return: Mapped[float | None]
+    best_model_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
+    best_iteration: Mapped[int | None]
+    n_candidates_done: Mapped[int | None]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime | None] = mapped_column(default=None, onupdate=utcnow)
+
+    run: Mapped[Run] = relationship(back_populates="iterations")
+
+
+class Job(Base):
+    """One training (+ evaluation) task: `pending -> running -> done | failed`.
+
+    `(run_id, kind, iteration, slot)` is what the job *is*; everything that orders or breaks
+    ties uses it, never the row id (ALGORITHM.md section 8).
+    """
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        UniqueConstraint("run_id", "kind", "iteration", "slot"),
+        Index("ix_jobs_run_state", "run_id", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(20))
+    """pool_init | candidate"""
+    iteration: Mapped[int]
+    """the iteration index for candidates; -1 for pool initialisation"""
+    slot: Mapped[int]
+    """candidate index i, or the pool slot p"""
+    seed: Mapped[int]
+    spec: Mapped[dict[str, Any]]
+    state: Mapped[str] = mapped_column(String(20), default="pending")
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    ray_task_id: Mapped[str | None] = mapped_column(String(100))
+    host: Mapped[str | None] = mapped_column(String(200))
+    node_id: Mapped[str | None] = mapped_column(String(100))
+    train_seconds: Mapped[float | None]
+    eval_seconds: Mapped[float | None]
+    error: Mapped[str | None] = mapped_column(Text)
+    traceback: Mapped[str | None] = mapped_column(Text)
+    model_id: Mapped[int | None]
+    """the model this job produced (models.job_id points back, with a foreign key)"""
+
+
+class Model(Base):
+    """A trained policy; its artifact (SB3 zip + normalisation stats) lives on disk by hash."""
+
+    __tablename__ = "models"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+    origin: Mapped[str] = mapped_column(String(20))
+    """pool_init | candidate | import | train"""
+    parent_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
+    algo: Mapped[str] = mapped_column(String(10))
+    env_id: Mapped[str] = mapped_column(String(200))
+    weights: Mapped[dict[str, Any]]
+    seed: Mapped[int]
+    timesteps: Mapped[int]
+    artifact_hash: Mapped[str] = mapped_column(String(64), index=True)
+    artifact_path: Mapped[str] = mapped_column(Text)
+    features: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    """normalised mean feature vector f* under its run's features and scales"""
+    return_mean: Mapped[float | None]
+    """mean environment return (all weights 1) over its evaluation episodes"""
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    episodes: Mapped[list[Episode]] = relationship(back_populates="model", order_by="Episode.id")
+
+
+class Episode(Base):
+    """One evaluation episode of a model: raw component costs, length and how it ended."""
+
+    __tablename__ = "episodes"
+    __table_args__ = (Index("ix_episodes_model", "model_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"))
+    env_id: Mapped[str] = mapped_column(String(200))
+    seed: Mapped[int]
+    seed_index: Mapped[int]
+    """position of the seed in the run's common evaluation seeds (the trajectory id)"""
+    length: Mapped[int]
+    horizon: Mapped[int]
+    env_return: Mapped[float]
+    outcome: Mapped[str] = mapped_column(String(20))
+    costs: Mapped[dict[str, Any]]
+
+    model: Mapped[Model] = relationship(back_populates="episodes")
+
+
+class PoolEvent(Base):
+    """A model joins or leaves the working demonstration set D (ALGORITHM.md section 6)."""
+
+    __tablename__ = "pool_events"
+    __table_args__ = (Index("ix_pool_events_run", "run_id", "iteration"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    iteration: Mapped[int]
+    """-1 for the initial pool; t for changes made after iteration t"""
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id"))
+    member_rank: Mapped[int]
+    """demonstrator order key: pool slot p for novices, P + t for the learner of iteration t"""
+    event: Mapped[str] = mapped_column(String(10))
+    """join | leave"""
+    reason: Mapped[str] = mapped_column(Text)
+
+
+class SupportVector(Base):
+    """A support vector of feature k at alpha_t: demonstration j with a positive hinge."""
+
+    __tablename__ = "support_vectors"
+    __table_args__ = (Index("ix_support_vectors_iteration", "iteration_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    iteration_id: Mapped[int] = mapped_column(ForeignKey("iterations.id", ondelete="CASCADE"))
+    feature: Mapped[str] = mapped_column(String(100))
+    demonstration: Mapped[int]
+    """index j in the working set D, in member order (see PoolEvent.member_rank)"""
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id"))
+    seed_index: Mapped[int | None]
+    """the episode, in trajectories mode; NULL in models mode"""
+    hinge: Mapped[float]
+
+
+class RunLock(Base):
+    """The coordinator's lock on a run, kept fresh by a heartbeat."""
+
+    __tablename__ = "run_locks"
+
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(200))
+    acquired_at: Mapped[datetime] = mapped_column(default=utcnow)
+    heartbeat_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -1,0 +1,208 @@
+"""Repository functions: every query and write the coordinator and the CLI make.
+
+Writes take the caller's session (opened with `db.engine.session_scope`), so one logical change,
+however many rows it touches, commits or rolls back as one transaction.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import func, insert, select, update
+from sqlalchemy.orm import Session
+
+from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, RunLock, SupportVector, utcnow
+
+
+class RunNotFoundError(LookupError):
+    pass
+
+
+class RunLockedError(RuntimeError):
+    pass
+
+
+def get_run(session: Session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise RunNotFoundError(f"run {run_id} does not exist in this database")
+    return run
+
+
+def list_runs(session: Session) -> list[Run]:
+    return list(session.scalars(select(Run).order_by(Run.id)))
+
+
+def jobs_of(session: Session, run_id: int, *, kind: str, iteration: int) -> list[Job]:
+    """The jobs of one stage, in slot order (what they are, not when they ran)."""
+    query = (
+        select(Job)
+        .where(Job.run_id == run_id, Job.kind == kind, Job.iteration == iteration)
+        .order_by(Job.slot)
+    )
+    return list(session.scalars(query))
+
+
+def job_state_counts(session: Session, run_id: int) -> dict[str, int]:
+    rows = session.execute(
+        select(Job.state, func.count()).where(Job.run_id == run_id).group_by(Job.state)
+    )
+    return {state: count for state, count in rows}
+
+
+def iteration_row(session: Session, run_id: int, index: int) -> Iteration | None:
+    return session.scalar(select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index))
+
+
+def last_iteration(session: Session, run_id: int) -> Iteration | None:
+    query = select(Iteration).where(Iteration.run_id == run_id).order_by(Iteration.index.desc())
+    return session.scalars(query).first()
+
+
+def models_by_id(session: Session, model_ids: Iterable[int]) -> dict[int, Model]:
+    ids = list(model_ids)
+    return {m.id: m for m in session.scalars(select(Model).where(Model.id.in_(ids)))}
+
+
+@dataclass(frozen=True)
+class EpisodeRow:
+    """The columns of an episode the features are computed from."""
+
+    model_id: int
+    seed_index: int
+    length: int
+    horizon: int
+    outcome: str
+    env_return: float
+    costs: dict[str, float]
+
+
+def episodes_of(session: Session, model_ids: Sequence[int], env_id: str) -> list[EpisodeRow]:
+    """Evaluation episodes of `model_ids` on `env_id`, by model then by seed index (Core rows,
+    no ORM objects: this is the hot read of an update over a large pool)."""
+    query = (
+        select(
+            Episode.model_id,
+            Episode.seed_index,
+            Episode.length,
+            Episode.horizon,
+            Episode.outcome,
+            Episode.env_return,
+            Episode.costs,
+        )
+        .where(Episode.model_id.in_(list(model_ids)), Episode.env_id == env_id)
+        .order_by(Episode.model_id, Episode.seed_index)
+    )
+    return [EpisodeRow(*row) for row in session.execute(query)]
+
+
+@dataclass(frozen=True)
+class Member:
+    model_id: int
+    member_rank: int
+
+
+def pool_members(session: Session, run_id: int, *, after_iteration: int | None = None) -> list[Member]:
+    """The working set D after `after_iteration` (None: now), in member order."""
+    query = select(PoolEvent).where(PoolEvent.run_id == run_id)
+    if after_iteration is not None:
+        query = query.where(PoolEvent.iteration <= after_iteration)
+    members: dict[int, Member] = {}
+    for event in session.scalars(query.order_by(PoolEvent.iteration, PoolEvent.id)):
+        if event.event == "join":
+            members[event.model_id] = Member(event.model_id, event.member_rank)
+        else:
+            members.pop(event.model_id, None)
+    return sorted(members.values(), key=lambda m: m.member_rank)
+
+
+def reference_members(session: Session, run_id: int) -> list[Member]:
+    """R: the initial pool, frozen at run start."""
+    return pool_members(session, run_id, after_iteration=-1)
+
+
+def add_pool_event(
+    session: Session, *, run_id: int, iteration: int, member: Member, event: str, reason: str
+) -> None:
+    session.add(
+        PoolEvent(
+            run_id=run_id,
+            iteration=iteration,
+            model_id=member.model_id,
+            member_rank=member.member_rank,
+            event=event,
+            reason=reason,
+        )
+    )
+
+
+def add_support_vectors(session: Session, rows: list[dict[str, Any]]) -> None:
+    """Bulk insert (Core executemany): an iteration over a large pool has many of them."""
+    if rows:
+        session.execute(insert(SupportVector), rows)
+
+
+def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:
+    if rows:
+        session.execute(insert(Episode), rows)
+
+
+# The run lock ------------------------------------------------------------------------------------
+
+STALE_AFTER = timedelta(seconds=60)
+
+
+def lock_owner() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _owner_is_dead_here(owner: str) -> bool:
+    """A lock held by a process of this host that no longer exists (a `kill -9`ed coordinator)."""
+    host, _, pid = owner.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return int(pid) == os.getpid()
+
+
+def acquire_lock(session: Session, run_id: int, owner: str) -> None:
+    """Take the run's lock, or raise `RunLockedError` while another coordinator's heartbeat is
+    fresh. A lock whose owner process is gone from this host is taken over at once."""
+    lock = session.get(RunLock, run_id, with_for_update=True)
+    now = utcnow()
+    if lock is None:
+        session.add(RunLock(run_id=run_id, owner=owner, acquired_at=now, heartbeat_at=now))
+        return
+    fresh = now - lock.heartbeat_at < STALE_AFTER
+    if fresh and lock.owner != owner and not _owner_is_dead_here(lock.owner):
+        age = (now - lock.heartbeat_at).total_seconds()
+        raise RunLockedError(
+            f"run {run_id} is being driven by another coordinator ({lock.owner}, heartbeat "
+            f"{age:.0f} s ago); it is taken over once the heartbeat is older than "
+            f"{STALE_AFTER.total_seconds():.0f} s"
+        )
+    lock.owner, lock.acquired_at, lock.heartbeat_at = owner, now, now
+
+
+def heartbeat(session: Session, run_id: int, owner: str) -> None:
+    session.execute(
+        update(RunLock)
+        .where(RunLock.run_id == run_id, RunLock.owner == owner)
+        .values(heartbeat_at=utcnow())
+    )
+
+
+def release_lock(session: Session, run_id: int, owner: str) -> None:
+    lock = session.get(RunLock, run_id)
+    if lock is not None and lock.owner == owner:
+        session.delete(lock)

@@ -1,0 +1,40 @@
+"""Model artifacts on disk: `<storage>/run-<id>/models/<sha256>.zip`, written atomically.
+
+The name is the content hash (stored in the database too), so writing the same result twice,
+as a resumed coordinator may, is harmless.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+DEFAULT_STORAGE = "minsub-runs"
+
+
+def storage_root(path: str | Path | None = None) -> Path:
+    """`--storage` if given, else `$MINSUB_STORAGE`, else `./minsub-runs`."""
+    return Path(path or os.environ.get("MINSUB_STORAGE") or DEFAULT_STORAGE)
+
+
+def run_folder(root: Path, run_id: int) -> Path:
+    return root / f"run-{run_id}"
+
+
+def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
+    path = folder / "models" / f"{digest}.zip"
+    if path.exists():
+        return path.resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return path.resolve()
+
+
+def read_artifact(path: Path, expected_hash: str | None = None) -> bytes:
+    data = path.read_bytes()
+    if expected_hash is not None and hashlib.sha256(data).hexdigest() != expected_hash:
+        raise ValueError(f"artifact {path} does not match its hash {expected_hash[:12]}")
+    return data

@@ -1,0 +1,247 @@
+"""The experiment config: one validated model, a docstring per field, TOML in, JSON on the run row.
+
+Load order (later wins): the preset, the TOML file, the command-line flags. Validation needs no
+database and no Ray, so bad input is refused before anything is written.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+PRESETS = ("smoke", "quick", "paper")
+DEFAULT_PRESET = "quick"
+
+
+class ConfigError(ValueError):
+    """A config that cannot be run; the message says which field and why."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+class NoviceConfig(_Strict):
+    """One novice of the initial pool (the proposal's Algorithm 2)."""
+
+    name: str
+    """A label for people (shown by `pool` and in the database's pool events)."""
+    weights: dict[str, float] = Field(default_factory=dict)
+    """Reward weights by component; components not named get 1 (the environment's own reward)."""
+    timesteps: int | None = Field(default=None, gt=0)
+    """Training budget of this novice; default `pool.timesteps`."""
+
+
+class PoolConfig(_Strict):
+    """How the reference pool R (and the first working set D) is made."""
+
+    timesteps: int = Field(default=120_000, gt=0)
+    """Default training budget of each novice."""
+    novices: list[NoviceConfig] = Field(default_factory=list)
+    """Novices trained under deliberately skewed weights, so that none is good on every feature."""
+    import_models: list[int] = Field(default_factory=list)
+    """Ids of stored models (from any run in the database) used as the pool instead of training."""
+    size: int | None = Field(default=None, ge=1)
+    """Largest size of the working set D under augmentation; default: the initial pool's size."""
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PoolConfig:
+        if not self.novices and not self.import_models:
+            raise ValueError("the pool needs `novices` to train or `import_models` to reuse")
+        if self.novices and self.import_models:
+            raise ValueError("give either `novices` or `import_models`, not both")
+        return self
+
+
+class MinSubConfig(_Strict):
+    """The constants of ALGORITHM.md section 4 (all in normalised feature units)."""
+
+    lam: float = Field(default=0.01, ge=0)
+    """lambda, the L2 regulariser of alpha in J."""
+    alpha_min: float = Field(default=0.5, ge=0)
+    """Floor of alpha; 0 lets the loop stall (ALGORITHM.md section 4)."""
+    alpha_max: float = Field(default=100.0, gt=0)
+    """Ceiling of alpha."""
+    alpha0: float = Field(default=1.0, gt=0)
+    """alpha of every feature at iteration 0 (clipped into [alpha_min, alpha_max])."""
+    alpha_update: Literal["exact", "eg"] = "exact"
+    """`exact`: the exact per-feature minimiser; `eg`: the proposal's exponentiated gradient."""
+    eta0: float = Field(default=0.5, gt=0)
+    """Learning rate at iteration 0; eta_t = eta0 / sqrt(1 + t)."""
+    sv_cap: float = Field(default=1.0, gt=0, le=1)
+    """Keep at most ceil(sv_cap * N) support vectors per feature (the proposal used 0.1)."""
+    dominance_tol: float = Field(default=0.01, ge=0)
+    """Tolerance of gamma's weak dominance, in normalised units."""
+    w0: dict[str, float] | None = None
+    """Initial weights of the features; default 1 each (the environment's own reward)."""
+
+    @model_validator(mode="after")
+    def _alpha_range(self) -> MinSubConfig:
+        if self.alpha_min > self.alpha_max:
+            raise ValueError(f"alpha_min ({self.alpha_min}) exceeds alpha_max ({self.alpha_max})")
+        if self.w0 is not None and any(v <= 0 for v in self.w0.values()):
+            raise ValueError("every initial weight in w0 must be > 0")
+        return self
+
+
+class ExperimentConfig(_Strict):
+    """A whole MinSub run (ALGORITHM.md sections 1 to 7)."""
+
+    name: str | None = None
+    """A label for people; runs are identified by their id."""
+    env_id: str = "BipedalWalker-v3"
+    """The gymnasium environment; it needs a reward-components adapter (`workers.envs`)."""
+    features: list[str] | None = None
+    """The feature set F; default: the adapter's (BipedalWalker: progress, torque, fall)."""
+    fixed_weights: dict[str, float] = Field(default_factory=dict)
+    """u_k: weights of components outside F (default 1 each)."""
+    pad: bool = True
+    """Length-fair features: pad rate components of failed episodes to the horizon."""
+    algo: Literal["ppo", "td3", "sac"] = "ppo"
+    """The stable-baselines3 learner."""
+    hyperparams: dict[str, Any] = Field(default_factory=dict)
+    """Overrides of the learner's default hyperparameters (rl-baselines3-zoo's, see workers)."""
+    seed: int = Field(default=0, ge=0)
+    """The run seed; every job's seed and the evaluation seeds are derived from it."""
+    iterations: int = Field(default=5, ge=1)
+    """T: the largest number of MinSub iterations."""
+    candidates: int = Field(default=2, ge=1)
+    """S: candidate trainings per iteration, each with its own seed."""
+    min_candidates: int = Field(default=1, ge=1)
+    """An iteration proceeds when at least this many of its candidates are done."""
+    candidate_timesteps: int = Field(default=60_000, gt=0)
+    """Training budget of each candidate."""
+    warm_start: bool = True
+    """Candidates continue from the previous iteration's chosen learner."""
+    initial_learner: Literal["scratch", "best_pool"] = "scratch"
+    """Where iteration 0's candidates start: from scratch, or from the pool model with the lowest
+    w0 . f."""
+    eval_episodes: int = Field(default=10, ge=1)
+    """M: evaluation episodes per model, on seeds common to every model of the run."""
+    extra_eval_envs: list[str] = Field(default_factory=list)
+    """More environments every model is evaluated on (e.g. BipedalWalkerHardcore-v3)."""
+    demonstrations: Literal["models", "trajectories"] = "models"
+    """One demonstration vector per model (the mean of its episodes) or one per episode."""
+    augmentation: bool = True
+    """Gradual data augmentation: the chosen learner joins D, the worst demonstrator leaves."""
+    combine: Literal["best", "mean"] = "best"
+    """`best`: the lowest-J candidate is the learner; `mean`: all candidates' episodes form one."""
+    patience: int = Field(default=2, ge=1)
+    """Stop early when gamma is 1 for this many iterations in a row."""
+    max_attempts: int = Field(default=2, ge=1)
+    """A job whose training raises is tried at most this many times."""
+    checkpoint_every: int = Field(default=0, ge=0)
+    """Mid-training checkpoints every so many timesteps (0: off); a resubmitted job continues from
+    its last one, at the price of bit-for-bit resume."""
+    minsub: MinSubConfig = Field(default_factory=MinSubConfig)
+    """The MinSub constants."""
+    pool: PoolConfig = Field(default_factory=lambda: PoolConfig(novices=[NoviceConfig(name="default")]))
+    """The initial pool."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ExperimentConfig:
+        if self.min_candidates > self.candidates:
+            raise ValueError(
+                f"min_candidates ({self.min_candidates}) exceeds candidates ({self.candidates})"
+            )
+        return self
+
+    def pool_size(self) -> int:
+        return self.pool.size or len(self.pool.novices) or len(self.pool.import_models)
+
+
+def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def preset_dict(name: str) -> dict[str, Any]:
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
+    text = resources.files("orchestrator").joinpath("presets", f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _format_validation_error(error: ValidationError) -> str:
+    first = error.errors()[0]
+    where = ".".join(str(part) for part in first["loc"]) or "config"
+    message = first["msg"]
+    if first["type"] == "extra_forbidden":
+        message = "unknown key"
+    more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
+    return f"invalid config: {where}: {message}{more}"
+
+
+def build_config(
+    *,
+    preset: str | None = None,
+    file: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> ExperimentConfig:
+    """Preset, then file, then overrides; validated against the model and the environment."""
+    data = preset_dict(preset or DEFAULT_PRESET)
+    if file is not None:
+        if not file.is_file():
+            raise ConfigError(f"config file {str(file)!r} does not exist")
+        try:
+            from_file = tomllib.loads(file.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {str(file)!r} is not valid TOML: {exc}") from exc
+        # A file that names its own pool replaces the preset's rather than merging novice lists.
+        data = _deep_merge(data, from_file)
+    data = _deep_merge(data, overrides or {})
+    try:
+        config = ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation_error(exc)) from None
+    check_environment(config)
+    return config
+
+
+def check_environment(config: ExperimentConfig) -> None:
+    """The env has an adapter, and every feature and weight names one of its components."""
+    from workers.envs import adapter_for, check_features
+
+    try:
+        adapter = adapter_for(config.env_id)
+        for extra in config.extra_eval_envs:
+            adapter_for(extra)
+        check_features(config.env_id, resolved_features(config))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    components = set(adapter.components)
+    named = {
+        "fixed_weights": set(config.fixed_weights),
+        "minsub.w0": set(config.minsub.w0 or {}),
+        **{f"pool.novices[{n.name}].weights": set(n.weights) for n in config.pool.novices},
+    }
+    for where, keys in named.items():
+        unknown = sorted(keys - components)
+        if unknown:
+            raise ConfigError(
+                f"invalid config: {where}: unknown component {unknown[0]!r} of {config.env_id} "
+                f"(components: {', '.join(adapter.components)})"
+            )
+    if config.minsub.w0 is not None and set(config.minsub.w0) != set(resolved_features(config)):
+        raise ConfigError("invalid config: minsub.w0 must give a weight for every feature")
+
+
+def resolved_features(config: ExperimentConfig) -> list[str]:
+    from workers.envs import adapter_for
+
+    return list(config.features or adapter_for(config.env_id).default_features)
+
+
+def config_to_toml(config: ExperimentConfig) -> str:
+    """The effective config as TOML (`config show`); `build_config(file=...)` reads it back."""
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))

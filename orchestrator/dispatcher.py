@@ -1,0 +1,166 @@
+"""The Ray edge: the only module that imports Ray.
+
+`workers.training.run_job` is a plain function; here it is wrapped so that a task returns a
+`TaskOutcome` (the result, or the error with its traceback) and decorated with `ray.remote`.
+Shared data (a parent model that S candidates warm-start from) is `ray.put` once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import urlparse
+
+import ray
+
+from workers.training import JobResult, JobSpec, run_job
+
+# Ray re-executes a task whose worker process or node died (a system failure) this many times;
+# exceptions raised by training are not retried by Ray but by the coordinator (max_attempts),
+# so that every attempt is counted in the database.
+SYSTEM_RETRIES = 3
+
+
+class ClusterUnreachableError(ConnectionError):
+    pass
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What a task sends back: plain data, never a database handle."""
+
+    key: int
+    result: JobResult | None
+    error: str | None
+    traceback: str | None
+    host: str
+    node_id: str | None
+    started_at: float
+    finished_at: float
+
+
+def execute_job(
+    key: int, spec: JobSpec, parent: bytes | None, board: Any | None
+) -> TaskOutcome:
+    """Run one job inside a Ray worker; exceptions become data (with the traceback)."""
+    started = time.time()
+    node_id = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    host = socket.gethostname()
+    if parent is not None:
+        spec = dataclasses.replace(spec, train=dataclasses.replace(spec.train, parent=parent))
+
+    def report(done: int, total: int) -> None:
+        if board is not None:
+            board.report.remote(key, done, total)
+
+    try:
+        result = run_job(spec, progress=report)
+    except Exception as exc:
+        return TaskOutcome(
+            key, None, f"{type(exc).__name__}: {exc}", traceback.format_exc(), host, node_id,
+            started, time.time(),
+        )
+    return TaskOutcome(key, result, None, None, host, node_id, started, time.time())
+
+
+class ProgressBoard:
+    """A tiny actor the tasks report their timesteps to; the coordinator polls it."""
+
+    def __init__(self) -> None:
+        self._progress: dict[int, tuple[int, int, float]] = {}
+
+    def report(self, key: int, done: int, total: int) -> None:
+        self._progress[key] = (done, total, time.time())
+
+    def snapshot(self) -> dict[int, tuple[int, int, float]]:
+        return dict(self._progress)
+
+    def forget(self, key: int) -> None:
+        self._progress.pop(key, None)
+
+
+def check_address(address: str, *, timeout: float = 3.0) -> None:
+    """Fail fast, with a clear message, when nothing listens at a Ray address."""
+    if address in ("auto", "local") or address.startswith("ray://"):
+        return
+    parsed = urlparse(f"//{address}")
+    host, port = parsed.hostname, parsed.port or 6379
+    try:
+        with socket.create_connection((host or "127.0.0.1", port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ClusterUnreachableError(
+            f"no Ray cluster listens at {address} ({exc.strerror or exc}); start one with "
+            "`ray start --head` or leave out --address to run locally"
+        ) from None
+
+
+class RayDispatcher:
+    """Submits jobs to Ray (local or a cluster) and hands back outcomes as they finish."""
+
+    def __init__(self, *, workers: int, address: str | None = None) -> None:
+        self.workers = workers
+        if not ray.is_initialized():
+            if address:
+                check_address(address)
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job)
+        self._board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+        self._refs: dict[ray.ObjectRef, int] = {}
+        self._shared: dict[int, ray.ObjectRef] = {}
+
+    def share(self, model_id: int, data: bytes) -> ray.ObjectRef:
+        """`ray.put` a parent model once for all the candidates that start from it."""
+        if model_id not in self._shared:
+            self._shared[model_id] = ray.put(data)
+        return self._shared[model_id]
+
+    def submit(self, key: int, spec: JobSpec, parent: ray.ObjectRef | None) -> str:
+        ref = self._execute.remote(key, spec, parent, self._board)
+        self._refs[ref] = key
+        return ref.hex()
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._refs)
+
+    def wait(self, timeout: float) -> list[TaskOutcome]:
+        """Outcomes of the tasks that finished within `timeout`, in finishing order."""
+        if not self._refs:
+            return []
+        ready, rest = ray.wait(list(self._refs), num_returns=1, timeout=timeout)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
+        outcomes = []
+        for ref in ready:
+            key = self._refs.pop(ref)
+            try:
+                outcomes.append(ray.get(ref))
+            except ray.exceptions.RayError as exc:  # the task's process or node died for good
+                now = time.time()
+                outcomes.append(
+                    TaskOutcome(key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now)
+                )
+            self._board.forget.remote(key)
+        return outcomes
+
+    def progress(self) -> dict[int, tuple[int, int, float]]:
+        return ray.get(self._board.snapshot.remote())
+
+    def cancel_all(self) -> Sequence[int]:
+        keys = list(self._refs.values())
+        for ref in self._refs:
+            ray.cancel(ref, force=True)
+        self._refs.clear()
+        return keys
+
+    def release_shared(self) -> None:
+        self._shared.clear()

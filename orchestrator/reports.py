@@ -1,0 +1,125 @@
+"""Read-side summaries of stored runs, as plain data (the CLI renders them; `--json` prints them)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from db import repository as repo
+from db.models import Iteration, Job, Model, PoolEvent
+
+
+def run_status(session: Session, run_id: int) -> dict[str, Any]:
+    """The `status RUN_ID --json` object: the run's state and one entry per iteration."""
+    run = repo.get_run(session, run_id)
+    iterations = []
+    for it in run.iterations:
+        iterations.append(
+            {
+                "index": it.index,
+                "state": it.state,
+                "weights": it.weights,
+                "alphas": it.alphas,
+                "eta": it.eta,
+                "support_counts": it.support_counts,
+                "gamma": it.gamma,
+                "gamma_exact": it.gamma_exact,
+                "gamma_strict": it.gamma_strict,
+                "gamma_per_feature": it.gamma_per_feature,
+                "subdominance": it.subdominance,
+                "learner_features": it.learner_features,
+                "chosen_model": it.chosen_model_id,
+                "chosen_candidate": it.chosen_candidate,
+                "chosen_return": it.chosen_return,
+                "return_mean": it.return_mean,
+                "return_iqm": it.return_iqm,
+                "weights_next": it.weights_next,
+                "alphas_next": it.alphas_next,
+                "best_model": it.best_model_id,
+            }
+        )
+    return {
+        "id": run.id,
+        "name": run.name,
+        "state": run.state,
+        "message": run.message,
+        "env_id": run.env_id,
+        "features": run.features,
+        "scales": dict(zip(run.features, run.scales, strict=True)) if run.scales else None,
+        "seed": run.seed,
+        "best_model": run.best_model_id,
+        "jobs": repo.job_state_counts(session, run_id),
+        "versions": run.versions,
+        "created_at": run.created_at.isoformat(),
+        "updated_at": run.updated_at.isoformat(),
+        "iterations": iterations,
+    }
+
+
+def runs_overview(session: Session) -> list[dict[str, Any]]:
+    rows = []
+    for run in repo.list_runs(session):
+        updated = [it for it in run.iterations if it.state == "updated"]
+        last = updated[-1] if updated else None
+        rows.append(
+            {
+                "id": run.id,
+                "name": run.name,
+                "state": run.state,
+                "env_id": run.env_id,
+                "iterations": f"{len(updated)}/{run.config.get('iterations')}",
+                "gamma": last.gamma if last else None,
+                "best_model": run.best_model_id,
+                "created_at": run.created_at.isoformat(timespec="seconds"),
+            }
+        )
+    return rows
+
+
+def pool_at(session: Session, run_id: int, iteration: int | None) -> list[dict[str, Any]]:
+    """The working set D as it stood after `iteration` (-1: the initial pool; None: now)."""
+    repo.get_run(session, run_id)
+    members = repo.pool_members(session, run_id, after_iteration=iteration)
+    models = repo.models_by_id(session, [m.model_id for m in members])
+    reasons = {
+        e.model_id: e.reason
+        for e in session.scalars(
+            select(PoolEvent).where(PoolEvent.run_id == run_id, PoolEvent.event == "join")
+        )
+    }
+    return [
+        {
+            "rank": m.member_rank,
+            "model": m.model_id,
+            "origin": models[m.model_id].origin,
+            "joined": reasons.get(m.model_id, ""),
+            "weights": models[m.model_id].weights,
+            "timesteps": models[m.model_id].timesteps,
+            "features": models[m.model_id].features,
+            "return": models[m.model_id].return_mean,
+        }
+        for m in members
+    ]
+
+
+def candidate_features(session: Session, run_id: int) -> list[dict[str, Any]]:
+    """Per iteration, every done candidate's features and return (for the plot's bands)."""
+    query = (
+        select(Job.iteration, Job.slot, Model.features, Model.return_mean, Iteration.chosen_model_id, Model.id)
+        .join(Model, Model.id == Job.model_id)
+        .join(Iteration, (Iteration.run_id == Job.run_id) & (Iteration.index == Job.iteration))
+        .where(Job.run_id == run_id, Job.kind == "candidate", Job.state == "done")
+        .order_by(Job.iteration, Job.slot)
+    )
+    return [
+        {
+            "iteration": iteration,
+            "candidate": slot,
+            "features": features,
+            "return": ret,
+            "chosen": chosen == model_id,
+        }
+        for iteration, slot, features, ret, chosen, model_id in session.execute(query)
+    ]

@@ -1,0 +1,71 @@
+"""Single trainings and renders outside a run (`minsub-orch train`, `minsub-orch render`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine
+
+from db import repository as repo
+from db.engine import session_scope
+from db.models import Model
+from orchestrator.artifacts import read_artifact, storage_root, write_artifact
+from orchestrator.coordinator import episode_rows
+from orchestrator.seeding import eval_seeds
+from workers.render import render_frames, write_gif
+from workers.training import TrainSpec, evaluate, train
+
+
+def train_and_store(
+    engine: Engine,
+    *,
+    env_id: str,
+    algo: str,
+    weights: dict[str, float],
+    timesteps: int,
+    seed: int,
+    episodes: int,
+    storage: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Train one policy under `weights`, evaluate it on `episodes` seeds derived from `seed`, and
+    store it as a model of origin `train` (no run). Returns its id, mean costs and return."""
+    spec = TrainSpec(env_id=env_id, weights=weights, seed=seed, timesteps=timesteps, algo=algo)
+    out = train(spec, progress=progress)
+    seeds = eval_seeds(seed, episodes)
+    records = evaluate(out.model, env_id, seeds)
+    path = write_artifact(storage_root(storage) / "standalone", out.model, out.model_hash)
+    with session_scope(engine) as session:
+        model = Model(
+            origin="train", algo=algo, env_id=env_id, weights=dict(weights), seed=seed,
+            timesteps=out.timesteps, artifact_hash=out.model_hash, artifact_path=str(path),
+            return_mean=float(np.mean([r.env_return for r in records])),
+        )
+        session.add(model)
+        session.flush()
+        repo.add_episodes(session, episode_rows(model.id, records, seeds))
+        model_id = model.id
+    components = list(records[0].costs)
+    return {
+        "model": model_id,
+        "return": float(np.mean([r.env_return for r in records])),
+        "costs": {c: float(np.mean([r.costs[c] for r in records])) for c in components},
+    }
+
+
+def render_model(
+    engine: Engine, model_id: int, output: Path, *, seed: int = 0, max_steps: int | None = None
+) -> int:
+    """Write a GIF of one rollout of a stored model; returns the number of frames rendered."""
+    with session_scope(engine) as session:
+        models = repo.models_by_id(session, [model_id])
+        if model_id not in models:
+            raise LookupError(f"model {model_id} does not exist in this database")
+        model = models[model_id]
+        path, digest, env_id = Path(model.artifact_path), model.artifact_hash, model.env_id
+    frames = render_frames(read_artifact(path, digest), env_id, seed, max_steps=max_steps)
+    write_gif(frames, output)
+    return len(frames)

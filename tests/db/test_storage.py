@@ -1,0 +1,145 @@
+"""Storage contract tests, run against every backend: SQLite always, PostgreSQL where
+`MINSUB_TEST_POSTGRES_URL` names a server (CI starts one)."""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from sqlalchemy import create_engine, exc, inspect, select, text
+
+from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
+from db.models import Job, Run, RunLock, utcnow
+from db.repository import RunLockedError, STALE_AFTER, acquire_lock, heartbeat, release_lock
+from db.schema import SchemaError, check_schema, head_revision, upgrade
+from db.views import VIEWS
+
+
+def _postgres_url() -> str | None:
+    return os.environ.get("MINSUB_TEST_POSTGRES_URL")
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'contract.db'}"
+        return
+    base = _postgres_url()
+    if not base:
+        pytest.skip("MINSUB_TEST_POSTGRES_URL is not set")
+    name = f"minsub_test_{uuid.uuid4().hex[:8]}"
+    admin = create_engine(base, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f"CREATE DATABASE {name}"))
+    yield base.rsplit("/", 1)[0] + f"/{name}"
+    with admin.connect() as conn:
+        conn.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+    admin.dispose()
+
+
+def _run(session_url: str) -> int:
+    engine = make_engine(session_url)
+    with session_scope(engine) as s:
+        run = Run(config={}, seed=0, env_id="x", features=["a"], versions={})
+        s.add(run)
+        s.flush()
+        return run.id
+
+
+def test_upgrade_creates_every_table_and_view(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    inspector = inspect(engine)
+    assert {"runs", "iterations", "jobs", "models", "episodes", "pool_events", "support_vectors", "run_locks"} <= set(
+        inspector.get_table_names()
+    )
+    assert set(VIEWS) <= set(inspector.get_view_names())
+    assert check_schema(engine) == head_revision()
+    upgrade(engine)  # idempotent
+    with engine.connect() as conn:
+        for view in VIEWS:
+            assert conn.execute(text(f"SELECT * FROM {view}")).fetchall() == []
+
+
+def test_a_database_of_a_newer_schema_is_refused(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    with engine.begin() as conn:
+        conn.execute(text("UPDATE alembic_version SET version_num = '9999_from_the_future'"))
+    with pytest.raises(SchemaError, match="newer version"):
+        upgrade(engine)
+    with pytest.raises(SchemaError, match="unknown to this minsub-orch"):
+        check_schema(engine)
+
+
+def test_session_scope_rolls_back_everything_on_error(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with pytest.raises(RuntimeError), session_scope(engine) as s:
+        s.add(Job(run_id=run_id, kind="candidate", iteration=0, slot=0, seed=1, spec={}))
+        s.flush()
+        raise RuntimeError("crash in the middle of a write")
+    with session_scope(engine) as s:
+        assert s.scalars(select(Job)).all() == []
+
+
+def test_a_job_is_unique_by_what_it_is(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with pytest.raises(exc.IntegrityError), session_scope(engine) as s:
+        for _ in range(2):
+            s.add(Job(run_id=run_id, kind="candidate", iteration=0, slot=0, seed=1, spec={}))
+        s.flush()
+
+
+def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, "elsewhere:1")
+    with pytest.raises(RunLockedError), session_scope(engine) as s:
+        acquire_lock(s, run_id, "here:2")
+    with session_scope(engine) as s:
+        lock = s.get(RunLock, run_id)
+        assert lock is not None
+        lock.heartbeat_at = utcnow() - STALE_AFTER * 2
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, "here:2")
+        heartbeat(s, run_id, "here:2")
+    with session_scope(engine) as s:
+        lock = s.get(RunLock, run_id)
+        assert lock is not None and lock.owner == "here:2"
+        release_lock(s, run_id, "here:2")
+    with session_scope(engine) as s:
+        assert s.get(RunLock, run_id) is None
+
+
+def test_the_readonly_engine_refuses_every_write(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    _run(url)
+    readonly = make_readonly_engine(url)
+    with readonly.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM runs")).scalar_one() == 1
+    for statement in ("DELETE FROM runs", "UPDATE runs SET seed = 5", "DROP TABLE episodes",
+                      "CREATE TABLE t (x INTEGER)"):
+        with pytest.raises(exc.DBAPIError), readonly.begin() as conn:
+            conn.execute(text(statement))
+    with make_engine(url).connect() as conn:
+        assert conn.execute(text("SELECT seed FROM runs")).scalar_one() == 0
+
+
+def test_sqlite_runs_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'wal.db'}"
+    assert is_sqlite(url)
+    engine = make_engine(url)
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar_one() == "wal"
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar_one() == 1
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar_one() > 0

@@ -1,0 +1,92 @@
+"""Test support: tiny configs on the small test environment and an in-process dispatcher."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from orchestrator.config import ExperimentConfig, build_config
+from orchestrator.dispatcher import TaskOutcome, execute_job
+
+TINY = {
+    "iterations": 3,
+    "candidates": 2,
+    "candidate_timesteps": 256,
+    "eval_episodes": 3,
+    "pool": {"timesteps": 512},
+    "hyperparams": {"n_steps": 128, "batch_size": 64, "n_epochs": 2},
+}
+
+
+def tiny_config(**overrides: Any) -> ExperimentConfig:
+    """The smoke preset at a budget of seconds."""
+    merged = {**TINY, **overrides}
+    return build_config(preset="smoke", overrides=merged)
+
+
+class InlineDispatcher:
+    """Runs each submitted job in this process, one per `wait` (no Ray): fast and deterministic.
+
+    `fail(key, attempt)` returning True makes that attempt's training raise inside the worker
+    function. `executions` lists the job ids in the order their trainings ran.
+    """
+
+    workers = 2
+
+    def __init__(self, fail: Callable[[int, int], bool] | None = None) -> None:
+        self.queue: list[tuple[int, Any, Any]] = []
+        self.fail = fail or (lambda key, attempt: False)
+        self.executions: list[int] = []
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.queue)
+
+    def share(self, model_id: int, data: bytes) -> bytes:
+        return data
+
+    def submit(self, key: int, spec: Any, parent: Any) -> str:
+        self.queue.append((key, spec, parent))
+        return f"inline-{key}-{len(self.executions)}"
+
+    def wait(self, timeout: float) -> list[TaskOutcome]:
+        if not self.queue:
+            return []
+        key, spec, parent = self.queue.pop(0)
+        self.executions.append(key)
+        if self.fail(key, self.executions.count(key)):
+            with _training_raises():
+                return [execute_job(key, spec, parent, None)]
+        return [execute_job(key, spec, parent, None)]
+
+    def progress(self) -> dict[int, tuple[int, int, float]]:
+        return {}
+
+    def cancel_all(self) -> list[int]:
+        keys = [k for k, _, _ in self.queue]
+        self.queue.clear()
+        return keys
+
+
+@contextmanager
+def _training_raises() -> Iterator[None]:
+    """Make the worker's training raise, as a NaN in the loss would."""
+    import orchestrator.dispatcher as dispatcher
+
+    def diverge(spec: Any, **_: Any) -> Any:
+        raise FloatingPointError("NaN in the policy loss (injected by the test)")
+
+    real = dispatcher.run_job
+    dispatcher.run_job = diverge
+    try:
+        yield
+    finally:
+        dispatcher.run_job = real
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

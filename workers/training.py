@@ -1,0 +1,434 @@
+"""What one Ray task does: train a policy under given reward weights, then evaluate it.
+
+- `train(spec)`: PPO (default), TD3 or SAC from stable-baselines3 on the reward of ALGORITHM.md
+  section 2 (`workers.envs.WeightedReward`), seeded, on CPU, torch pinned to one thread.
+- `evaluate(model, env_id, seeds)`: deterministic actions, one `EpisodeRecord` per seed with the
+  cost of every reward component, on the env's own reward.
+- `run_job(spec)`: train, then evaluate on the training env and any extra evaluation envs.
+
+Everything in and out is plain, picklable data; models travel as bytes (`workers.models`).
+
+Seeding (ALGORITHM.md section 8) happens in one block of `build_model`: `set_random_seed(seed)`
+(python, numpy, torch), the VecEnv seeded once (SB3 gives env i the seed `seed + i` at its first
+reset) and the model constructed with `seed=seed`. An evaluation episode is `reset(seed=s)`.
+
+Warm start (`spec.parent`) and resume (`spec.checkpoint_dir`): the model is built fresh from the
+spec (its hyperparameters, its seed, its env), then the parent's parameters (policy, optimiser
+states, PyTorch variables such as SAC's entropy coefficient) and its VecNormalize statistics are
+copied in. Nothing of the parent's seed, RNG state, env or replay buffer is carried over:
+`PPO.load` would re-seed the child with the seed saved in the parent, and children of one parent
+with different seeds would come out identical. A warm start counts its timesteps from 0
+(`learn(reset_num_timesteps=True)`: learning-rate schedules restart, the child trains
+`spec.timesteps` more steps); a resume continues the interrupted count
+(`reset_num_timesteps=False`) up to `spec.timesteps` in all. Off-policy algorithms start a warm
+start with an empty replay buffer (and `learning_starts` steps of random actions).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import numbers
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import stable_baselines3
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+from workers import hyperparams as hp_mod
+from workers.callbacks import EveryTimesteps, ProgressCallback, ProgressFn
+from workers.envs import WeightedReward, adapter_for, make
+from workers.hyperparams import ALGORITHMS
+from workers.models import LoadedModel, dump_model, load_model, model_hash, read_meta, read_norm
+from workers.models import read_parameters as _read_parameters
+from workers.rollout import EpisodeRecord, run_episode
+
+__all__ = [
+    "Built",
+    "EpisodeRecord",
+    "JobResult",
+    "JobSpec",
+    "TrainOutput",
+    "TrainSpec",
+    "build_model",
+    "evaluate",
+    "run_job",
+    "single_thread",
+    "train",
+]
+
+PROGRESS_EVERY = 2048
+"""Timesteps between two progress reports."""
+CHECKPOINTS_KEPT = 2
+_MAX_SEED = 2**31 - 1
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """One training. Validated on construction: `ValueError` naming the field."""
+
+    env_id: str
+    weights: Mapping[str, float]  # component -> weight; unlisted components get 1.0 (u_k)
+    seed: int
+    timesteps: int  # > 0
+    algo: str = "ppo"  # "ppo" | "td3" | "sac"
+    hyperparams: Mapping[str, Any] = field(default_factory=dict)  # overrides over the defaults
+    parent: bytes | None = field(default=None, repr=False)  # a model artifact to warm-start from
+    checkpoint_dir: str | None = None  # periodic checkpoints; resume from the latest if present
+    checkpoint_every: int = 0  # timesteps; 0 = off
+    tensorboard_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.algo, str) or self.algo not in ALGORITHMS:
+            raise ValueError(f"algo: unknown algorithm {self.algo!r}; known: {sorted(ALGORITHMS)}")
+        if not isinstance(self.env_id, str):
+            raise ValueError(f"env_id: must be a string, got {self.env_id!r}")
+        try:
+            components = adapter_for(self.env_id).components
+        except ValueError as exc:
+            raise ValueError(f"env_id: {exc}") from None
+        object.__setattr__(self, "weights", _check_weights(self.weights, components))
+        if not _is_int(self.seed) or not 0 <= int(self.seed) <= _MAX_SEED:
+            raise ValueError(f"seed: must be an integer in [0, {_MAX_SEED}], got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        if not _is_int(self.timesteps) or int(self.timesteps) <= 0:
+            raise ValueError(f"timesteps: must be an integer > 0, got {self.timesteps!r}")
+        object.__setattr__(self, "timesteps", int(self.timesteps))
+        if not isinstance(self.hyperparams, Mapping):
+            raise ValueError(f"hyperparams: must be a mapping, got {type(self.hyperparams)}")
+        overrides = dict(self.hyperparams)
+        try:
+            json.dumps(overrides, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"hyperparams: must be plain JSON-able data ({exc})") from None
+        hp_mod.resolve(self.algo, self.env_id, overrides)  # raises ValueError("hyperparams: ...")
+        object.__setattr__(self, "hyperparams", overrides)
+        if not _is_int(self.checkpoint_every) or self.checkpoint_every < 0:
+            raise ValueError(
+                f"checkpoint_every: must be an integer >= 0, got {self.checkpoint_every!r}"
+            )
+        if self.checkpoint_every and not self.checkpoint_dir:
+            raise ValueError("checkpoint_dir: required when checkpoint_every > 0")
+        if self.parent is not None:
+            _check_parent(self.parent, self.algo)
+
+    def resolved_hyperparams(self) -> dict[str, Any]:
+        """The effective hyperparameters: defaults for (algo, env_id), then `hyperparams`."""
+        return hp_mod.resolve(self.algo, self.env_id, self.hyperparams)
+
+    def fingerprint(self) -> str:
+        """sha256 of what the training is (not where it logs or checkpoints): names checkpoints."""
+        what = {
+            "env_id": self.env_id,
+            "weights": self.weights,
+            "seed": self.seed,
+            "timesteps": self.timesteps,
+            "algo": self.algo,
+            "hyperparams": self.hyperparams,
+            "parent": None if self.parent is None else hashlib.sha256(self.parent).hexdigest(),
+        }
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
+def _check_weights(weights: object, components: Sequence[str]) -> dict[str, float]:
+    if not isinstance(weights, Mapping):
+        raise ValueError(f"weights: must be a mapping component -> weight, got {type(weights)}")
+    out: dict[str, float] = {}
+    for key, value in weights.items():
+        if key not in components:
+            raise ValueError(
+                f"weights: unknown component {key!r}; components: {', '.join(components)}"
+            )
+        if not isinstance(value, numbers.Real) or isinstance(value, bool):
+            raise ValueError(f"weights: {key} must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"weights: {key} must be finite, got {value!r}")
+        out[str(key)] = float(value)
+    return out
+
+
+def _check_parent(parent: object, algo: str) -> None:
+    if not isinstance(parent, bytes):
+        raise ValueError(f"parent: must be model bytes, got {type(parent).__name__}")
+    try:
+        meta = read_meta(parent)
+    except (ValueError, KeyError) as exc:
+        raise ValueError(f"parent: {exc}") from None
+    if meta.get("algo") != algo:
+        raise ValueError(f"parent: was trained with {meta.get('algo')!r}, this spec uses {algo!r}")
+
+
+@dataclass(frozen=True)
+class TrainOutput:
+    model: bytes = field(repr=False)
+    model_hash: str
+    timesteps: int
+    seconds: float
+    resumed_from: int = 0  # timesteps of the checkpoint this training resumed from (0: none)
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    train: TrainSpec
+    eval_seeds: tuple[int, ...]
+    eval_env_ids: tuple[str, ...] = ()  # extra evaluation envs beyond train.env_id
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.train, TrainSpec):
+            raise ValueError(f"train: must be a TrainSpec, got {type(self.train).__name__}")
+        seeds = tuple(self.eval_seeds)
+        if not seeds or not all(_is_int(s) and 0 <= int(s) <= _MAX_SEED for s in seeds):
+            raise ValueError(
+                f"eval_seeds: must be non-empty integers >= 0, got {self.eval_seeds!r}"
+            )
+        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in seeds))
+        env_ids = tuple(self.eval_env_ids)
+        for env_id in env_ids:
+            try:
+                adapter_for(env_id)
+            except ValueError as exc:
+                raise ValueError(f"eval_env_ids: {exc}") from None
+        if len({self.train.env_id, *env_ids}) != len(env_ids) + 1:
+            raise ValueError(f"eval_env_ids: duplicates, or the training env, in {env_ids}")
+        object.__setattr__(self, "eval_env_ids", env_ids)
+
+
+@dataclass(frozen=True)
+class JobResult:
+    model: bytes = field(repr=False)
+    model_hash: str
+    timesteps: int
+    episodes: tuple[EpisodeRecord, ...]
+    train_seconds: float
+    eval_seconds: float
+    host: str
+    resumed_from: int = 0
+
+
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Pin torch to one thread (one Ray task = one CPU); restore the previous count after."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _env_factory(env_id: str, weights: Mapping[str, float]) -> Callable[[], Any]:
+    def factory() -> Any:
+        # Monitor sits below the weighting: the logged episode return is the env's own.
+        return WeightedReward(Monitor(make(env_id)), weights, default_weight=1.0)
+
+    return factory
+
+
+def make_train_env(
+    env_id: str, weights: Mapping[str, float], hyperparams: Mapping[str, Any]
+) -> tuple[VecEnv, VecNormalize | None]:
+    """The training VecEnv (one process: a DummyVecEnv), VecNormalize-wrapped when configured."""
+    venv: VecEnv = DummyVecEnv([_env_factory(env_id, weights)] * hyperparams["n_envs"])
+    norm_kwargs = hp_mod.normalize_kwargs(hyperparams)
+    if norm_kwargs is None:
+        return venv, None
+    vecnorm = VecNormalize(venv, **norm_kwargs)
+    return vecnorm, vecnorm
+
+
+@dataclass
+class Built:
+    """A model ready to learn: what `train` runs (exposed for tests and benchmarks)."""
+
+    model: BaseAlgorithm
+    venv: VecEnv
+    vecnorm: VecNormalize | None
+    hyperparams: dict[str, Any]
+    start_timesteps: int  # > 0 when resuming from a checkpoint
+    checkpoint: Path | None
+
+
+def build_model(spec: TrainSpec) -> Built:
+    """Build the env and the model of `spec`, seeded; copy in the parent or the checkpoint."""
+    hp = spec.resolved_hyperparams()
+    # --- seeding (ALGORITHM.md section 8): the one place a training is seeded ---------------
+    set_random_seed(spec.seed)  # python, numpy, torch: the policy's initial weights
+    venv, vecnorm = make_train_env(spec.env_id, spec.weights, hp)
+    venv.seed(spec.seed)  # env i gets seed + i at its first reset
+    action_dim = int(venv.action_space.shape[0]) if venv.action_space.shape else 1
+    model = ALGORITHMS[spec.algo](
+        env=venv,
+        seed=spec.seed,  # re-seeds python/numpy/torch, the env and the action space alike
+        device="cpu",
+        verbose=0,
+        tensorboard_log=spec.tensorboard_dir,
+        **hp_mod.sb3_kwargs(hp, action_dim),
+    )
+    # -------------------------------------------------------------------------------------------
+    checkpoint = _latest_checkpoint(spec)
+    start = 0
+    if checkpoint is not None:
+        data = checkpoint.read_bytes()
+        _copy_in(model, vecnorm, data, what=f"checkpoint {checkpoint}")
+        start = int(read_meta(data)["timesteps"])
+        model.num_timesteps = start
+    elif spec.parent is not None:
+        _copy_in(model, vecnorm, spec.parent, what="parent")
+    return Built(model, venv, vecnorm, hp, start, checkpoint)
+
+
+def _copy_in(model: BaseAlgorithm, vecnorm: VecNormalize | None, data: bytes, *, what: str) -> None:
+    """Parameters, optimiser states, PyTorch variables and normalisation statistics of `data`."""
+    params, variables = _read_parameters(data)
+    try:
+        model.set_parameters(params, exact_match=True, device="cpu")
+        for name, value in variables.items():
+            if value is not None:
+                target = model
+                *path, last = name.split(".")
+                for part in path:
+                    target = getattr(target, part)
+                getattr(target, last).data.copy_(value.data)
+    except (RuntimeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"{what}: its parameters do not fit this spec's model: {exc}") from exc
+    norm = read_norm(data)
+    if (norm is None) != (vecnorm is None):
+        raise ValueError(f"{what}: normalisation differs (the {what} has {norm is not None})")
+    if norm is not None and vecnorm is not None:
+        norm.apply_to(vecnorm)
+
+
+def _meta(spec: TrainSpec, hyperparams: Mapping[str, Any], timesteps: int) -> dict[str, Any]:
+    return {
+        "algo": spec.algo,
+        "env_id": spec.env_id,
+        "timesteps": int(timesteps),
+        "seed": spec.seed,
+        "weights": dict(spec.weights),
+        "hyperparams": dict(hyperparams),
+        "parent_hash": None if spec.parent is None else model_hash(spec.parent),
+        "spec_fingerprint": spec.fingerprint(),
+        "versions": {
+            "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__,
+        },
+    }
+
+
+def _checkpoint_prefix(spec: TrainSpec) -> str:
+    return f"ckpt-{spec.fingerprint()[:16]}-"
+
+
+def _latest_checkpoint(spec: TrainSpec) -> Path | None:
+    if not spec.checkpoint_dir:
+        return None
+    folder = Path(spec.checkpoint_dir)
+    found = sorted(folder.glob(_checkpoint_prefix(spec) + "*.minsub")) if folder.is_dir() else []
+    return found[-1] if found else None
+
+
+def _save_checkpoint(spec: TrainSpec, built: Built, timesteps: int) -> None:
+    assert spec.checkpoint_dir is not None
+    folder = Path(spec.checkpoint_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = dump_model(built.model, built.vecnorm, meta=_meta(spec, built.hyperparams, timesteps))
+    path = folder / f"{_checkpoint_prefix(spec)}{timesteps:012d}.minsub"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)  # atomic: a crash never leaves a half-written checkpoint
+    for old in sorted(folder.glob(_checkpoint_prefix(spec) + "*.minsub"))[:-CHECKPOINTS_KEPT]:
+        old.unlink(missing_ok=True)
+
+
+def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput:
+    """Train `spec`; `progress(done, total)` is called every `PROGRESS_EVERY` timesteps."""
+    t0 = time.perf_counter()
+    with single_thread():
+        built = build_model(spec)
+        callbacks: list[BaseCallback] = []
+        if progress is not None:
+            callbacks.append(ProgressCallback(progress, spec.timesteps, every=PROGRESS_EVERY))
+        if spec.checkpoint_every:
+            callbacks.append(
+                EveryTimesteps(spec.checkpoint_every, lambda n: _save_checkpoint(spec, built, n))
+            )
+        remaining = spec.timesteps - built.start_timesteps
+        try:
+            if remaining > 0:
+                built.model.learn(
+                    remaining,
+                    callback=CallbackList(callbacks) if callbacks else None,
+                    reset_num_timesteps=built.checkpoint is None,
+                    tb_log_name=f"{spec.algo}-seed{spec.seed}",
+                )
+            elif progress is not None:
+                progress(spec.timesteps, spec.timesteps)
+            done = int(built.model.num_timesteps)
+            data = dump_model(built.model, built.vecnorm, meta=_meta(spec, built.hyperparams, done))
+        finally:
+            built.venv.close()
+    return TrainOutput(
+        model=data,
+        model_hash=model_hash(data),
+        timesteps=done,
+        seconds=time.perf_counter() - t0,
+        resumed_from=built.start_timesteps,
+    )
+
+
+def evaluate(model: bytes | LoadedModel, env_id: str, seeds: Sequence[int]) -> list[EpisodeRecord]:
+    """One deterministic episode per seed on `env_id` (the env's own reward, all components)."""
+    loaded = model if isinstance(model, LoadedModel) else load_model(model)
+    adapter_for(env_id)  # a clear ValueError for an unknown env id
+    with single_thread():
+        env = make(env_id)
+        try:
+            expected = loaded.model.observation_space.shape
+            if env.observation_space.shape != expected:
+                raise ValueError(
+                    f"env_id: {env_id!r} observations have shape {env.observation_space.shape}, "
+                    f"the model expects {expected}"
+                )
+            return [run_episode(loaded, env, env_id, int(s)) for s in seeds]
+        finally:
+            env.close()
+
+
+def run_job(spec: JobSpec, *, progress: ProgressFn | None = None) -> JobResult:
+    """Train, then evaluate on `train.env_id` and `eval_env_ids`, all on `eval_seeds`."""
+    out = train(spec.train, progress=progress)
+    t0 = time.perf_counter()
+    loaded = load_model(out.model)
+    episodes = tuple(
+        ep
+        for env_id in (spec.train.env_id, *spec.eval_env_ids)
+        for ep in evaluate(loaded, env_id, spec.eval_seeds)
+    )
+    return JobResult(
+        model=out.model,
+        model_hash=out.model_hash,
+        timesteps=out.timesteps,
+        episodes=episodes,
+        train_seconds=out.seconds,
+        eval_seconds=time.perf_counter() - t0,
+        host=socket.gethostname(),
+        resumed_from=out.resumed_from,
+    )
