@@ -67,7 +67,8 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, ")
-    print(f"{os.cpu_count()} CPUs, {platform.platform()}")
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"{os.cpu_count()} CPUs, {platform.platform()}, load average {load}")
     print(f"K = {K}; times in ms, median [min, max] over repeats\n")
     variants = {
         "exact": MinSubParams(),

@@ -8,7 +8,8 @@ Three variants of the same env, stepped with the same seeded random actions:
 
 Each repeat runs a block of steps of every variant, in a rotating order (interleaved, so that
 drift in the machine's speed hits all variants alike); only ``env.step`` is timed (resets are not).
-The figure is the median over repeats of the mean step time per block, and the ratio to ``raw``.
+The figure is the median over repeats of the mean step time per block, and the ratio to ``raw``
+(the minimum over repeats is printed beside it).
 
 A paired cross-check, less sensitive to a loaded machine: ``BipedalComponents`` over a thin timer
 wrapper, timing both the whole step and the inner env's step in the same call; their difference is
@@ -103,10 +104,17 @@ def main(argv: list[str] | None = None) -> None:
     raw = statistics.median(times["raw"])
     print(f"env {args.env_id}, {args.repeats} repeats x {args.steps} steps, interleaved")
     print(f"python {platform.python_version()}, gymnasium {gym.__version__}, {platform.machine()}")
-    print(f"{'variant':<12}{'median us/step':>16}{'ratio to raw':>14}{'overhead us':>13}")
+    raw_min = min(times["raw"])
+    print(
+        f"{'variant':<12}{'median us/step':>16}{'ratio to raw':>14}{'overhead us':>13}"
+        f"{'min us/step':>13}{'min ratio':>11}"
+    )
     for name in names:
-        med = statistics.median(times[name])
-        print(f"{name:<12}{med * 1e6:>16.2f}{med / raw:>14.4f}{(med - raw) * 1e6:>13.2f}")
+        med, low = statistics.median(times[name]), min(times[name])
+        print(
+            f"{name:<12}{med * 1e6:>16.2f}{med / raw:>14.4f}{(med - raw) * 1e6:>13.2f}"
+            f"{low * 1e6:>13.2f}{low / raw_min:>11.4f}"
+        )
     own = statistics.median(overheads)
     print(
         f"paired: BipedalComponents' own cost {own * 1e6:.2f} us/step "

@@ -27,10 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 ENV_ID = "BipedalWalker-v3"
+KINDS = {"plain": "plain SB3 script", "train": "`workers.training.train`"}
 
 
-def run_plain(timesteps: int, seed: int) -> float:
-    """A plain SB3 script: the wall time of build + learn + save."""
+def run_plain(timesteps: int, seed: int) -> tuple[int, float, float]:
+    """A plain SB3 script: (timesteps done, wall and CPU seconds of build + learn + save)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -40,23 +41,46 @@ def run_plain(timesteps: int, seed: int) -> float:
 
     torch.set_num_threads(1)
     hp = resolve("ppo", ENV_ID, {})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     venv = make_vec_env(ENV_ID, n_envs=hp["n_envs"], seed=seed, vec_env_cls=DummyVecEnv)
     venv = VecNormalize(venv, **(normalize_kwargs(hp) or {}))
     model = PPO(env=venv, seed=seed, device="cpu", verbose=0, **sb3_kwargs(hp, 4))
     model.learn(timesteps)
     model.save(io.BytesIO())
-    return time.perf_counter() - t0
+    return model.num_timesteps, time.perf_counter() - t0, time.process_time() - c0
 
 
-def run_train(timesteps: int, seed: int) -> float:
+def run_train(timesteps: int, seed: int) -> tuple[int, float, float]:
     """The same through `workers.training.train` (with a progress hook, as the coordinator)."""
     from workers.training import TrainSpec, train
 
     spec = TrainSpec(ENV_ID, {}, seed=seed, timesteps=timesteps)
-    t0 = time.perf_counter()
-    train(spec, progress=lambda done, total: None)
-    return time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = train(spec, progress=lambda done, total: None)
+    return out.timesteps, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _figure(runs: dict[str, dict[str, list[float]]], title: str, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for ax, metric in zip(axes, ("wall", "cpu"), strict=True):
+        for j, kind in enumerate(("plain", "train")):
+            xs = runs[kind][metric]
+            med = statistics.median(xs)
+            ax.scatter([j] * len(xs), xs, alpha=0.6)
+            ax.hlines(med, j - 0.2, j + 0.2, color="k")
+            ax.annotate(f"{med:.0f}", (j + 0.22, med), va="center")
+        ax.set_xticks([0, 1], ["plain SB3", "train()"])
+        ax.set_xlim(-0.5, 1.7)
+        ax.set_ylabel(f"timesteps per {metric} second")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
 
 
 def main() -> None:
@@ -69,57 +93,45 @@ def main() -> None:
     args = p.parse_args()
     if args.one:
         fn = run_plain if args.one == "plain" else run_train
-        print(json.dumps({"seconds": fn(args.timesteps, args.seed)}))
+        steps, wall, cpu = fn(args.timesteps, args.seed)
+        print(json.dumps({"steps": steps, "wall": wall, "cpu": cpu}))
         return
-    runs: dict[str, list[float]] = {"plain": [], "train": []}
+    # steps per second, by kind and by clock (wall; CPU time of the process)
+    runs: dict[str, dict[str, list[float]]] = {k: {"wall": [], "cpu": []} for k in KINDS}
     for i in range(args.repeats):
-        for kind in ("plain", "train"):
-            cmd = [
-                sys.executable,
-                __file__,
-                "--one",
-                kind,
-                "--timesteps",
-                str(args.timesteps),
-                "--seed",
-                str(args.seed),
-            ]
+        for kind in KINDS:
+            cmd = [sys.executable, __file__, "--one", kind]
+            cmd += ["--timesteps", str(args.timesteps), "--seed", str(args.seed)]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-            seconds = json.loads(out.strip().splitlines()[-1])["seconds"]
-            runs[kind].append(args.timesteps / seconds)
+            r = json.loads(out.strip().splitlines()[-1])
+            for metric in ("wall", "cpu"):
+                runs[kind][metric].append(r["steps"] / r[metric])
             print(
-                f"repeat {i} {kind}: {seconds:.1f} s, {args.timesteps / seconds:.0f} steps/s",
+                f"repeat {i} {kind}: {r['steps']} steps, wall {r['wall']:.1f} s, "
+                f"cpu {r['cpu']:.1f} s",
                 flush=True,
             )
-    med = {k: statistics.median(v) for k, v in runs.items()}
-    ratio = med["train"] / med["plain"]
+    med = {k: {m: statistics.median(v) for m, v in runs[k].items()} for k in KINDS}
+    ratio = {m: med["train"][m] / med["plain"][m] for m in ("wall", "cpu")}
     print(json.dumps({"steps_per_second": runs, "median": med, "ratio": ratio}))
     cmd = "python bench/bench_train.py " + " ".join(sys.argv[1:])
     print()
-    print("| | " + " | ".join(f"run {i + 1}" for i in range(args.repeats)) + " | median |")
+    print("| steps/s | " + " | ".join(f"run {i + 1}" for i in range(args.repeats)) + " | median |")
     print("|---" * (args.repeats + 2) + "|")
-    for kind, label in (("plain", "plain SB3 script"), ("train", "`workers.training.train`")):
-        cells = " | ".join(f"{x:.0f}" for x in runs[kind])
-        print(f"| {label} (steps/s) | {cells} | {med[kind]:.0f} |")
-    print(f"\nratio of medians train/plain: {ratio:.3f} ({platform.machine()}, `{cmd}`)")
+    for kind in KINDS:
+        for metric in ("wall", "cpu"):
+            cells = " | ".join(f"{x:.0f}" for x in runs[kind][metric])
+            print(f"| {KINDS[kind]}, {metric} clock | {cells} | {med[kind][metric]:.0f} |")
+    print(
+        f"\nratio of medians train/plain: wall {ratio['wall']:.3f}, cpu {ratio['cpu']:.3f} "
+        f"({platform.machine()}, `{cmd}`)"
+    )
     if args.png:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(5, 3))
-        for j, kind in enumerate(("plain", "train")):
-            ax.scatter([j] * len(runs[kind]), runs[kind], alpha=0.6)
-            ax.hlines(med[kind], j - 0.2, j + 0.2, color="k")
-            ax.annotate(f"median {med[kind]:.0f}", (j + 0.22, med[kind]), va="center")
-        ax.set_xticks([0, 1], ["plain SB3", "train()"])
-        ax.set_xlim(-0.5, 1.9)
-        ax.set_ylabel("timesteps / s")
-        ax.set_title(f"PPO BipedalWalker-v3, {args.timesteps} steps; ratio {ratio:.3f}")
-        fig.tight_layout()
-        Path(args.png).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(args.png, dpi=100)
+        title = (
+            f"PPO BipedalWalker-v3 (zoo settings), {args.repeats} runs each; "
+            f"train/plain: wall {ratio['wall']:.3f}, cpu {ratio['cpu']:.3f}"
+        )
+        _figure(runs, title, args.png)
 
 
 if __name__ == "__main__":

@@ -38,15 +38,25 @@ app.add_typer(config_app, name="config")
 BAD_INPUT = 2
 
 DbOption = Annotated[
-    str | None, typer.Option("--db", help="SQLAlchemy URL or SQLite path [env: MINSUB_DB; default ./minsub.db]")
+    str | None,
+    typer.Option(
+        "--db", help="SQLAlchemy URL or SQLite path [env: MINSUB_DB; default ./minsub.db]"
+    ),
 ]
 StorageOption = Annotated[
-    Path | None, typer.Option("--storage", help="Artifact folder [env: MINSUB_STORAGE; default ./minsub-runs]")
+    Path | None,
+    typer.Option("--storage", help="Artifact folder [env: MINSUB_STORAGE; default ./minsub-runs]"),
 ]
-WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="Trainings at once (one CPU each).")]
+WorkersOption = Annotated[
+    int, typer.Option("--workers", min=1, help="Trainings at once (one CPU each).")
+]
 AddressOption = Annotated[
     str | None,
-    typer.Option("--address", envvar="RAY_ADDRESS", help="An existing Ray cluster (host:port); default: a local Ray."),
+    typer.Option(
+        "--address",
+        envvar="RAY_ADDRESS",
+        help="An existing Ray cluster (host:port); default: a local Ray.",
+    ),
 ]
 
 
@@ -62,7 +72,13 @@ def user_errors() -> Iterator[None]:
 
     try:
         yield
-    except (ConfigError, SchemaError, RunNotFoundError, RunLockedError, ClusterUnreachableError) as err:
+    except (
+        ConfigError,
+        SchemaError,
+        RunNotFoundError,
+        RunLockedError,
+        ClusterUnreachableError,
+    ) as err:
         fail(str(err))
     except FileNotFoundError as err:
         fail(str(err))
@@ -112,12 +128,18 @@ def load_config(preset: str | None, config: Path | None, sets: list[str]) -> Exp
 
 
 def _drive(
-    engine: Engine, run_id: int, *, workers: int, address: str | None, storage: Path | None, db: str | None
+    engine: Engine,
+    run_id: int,
+    *,
+    workers: int,
+    address: str | None,
+    storage: Path | None,
+    db: str | None,
 ) -> None:
+    from cli.console import RichReporter
     from orchestrator.artifacts import storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
-    from cli.console import RichReporter
 
     with user_errors():
         dispatcher = RayDispatcher(workers=workers, address=address)
@@ -128,7 +150,11 @@ def _drive(
     try:
         with RichReporter(iterations=iterations) as reporter, user_errors():
             coordinator = Coordinator(
-                engine, run_id, storage_root=storage_root(storage), dispatcher=dispatcher, reporter=reporter
+                engine,
+                run_id,
+                storage_root=storage_root(storage),
+                dispatcher=dispatcher,
+                reporter=reporter,
             )
             state = coordinator.drive()
     except KeyboardInterrupt:
@@ -151,12 +177,17 @@ def _drive(
 @app.command()
 def launch(
     config: Annotated[Path | None, typer.Option("--config", help="A TOML config file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="smoke | quick (default) | paper")] = None,
+    preset: Annotated[
+        str | None, typer.Option("--preset", help="smoke | quick (default) | paper")
+    ] = None,
     workers: WorkersOption = 2,
     address: AddressOption = None,
     db: DbOption = None,
     storage: StorageOption = None,
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value (repeatable).")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override a config field: key=value (repeatable)."),
+    ] = None,
 ) -> None:
     """Create a run and drive it to the end, with progress bars; prints the run id first."""
     from orchestrator.coordinator import create_run
@@ -168,7 +199,9 @@ def launch(
             check_address(address)
         engine = writable_engine(db)
         run_id = create_run(engine, experiment)
-    console.print(f"run id: [bold]{run_id}[/]  ({experiment.name or 'unnamed'}, {experiment.env_id})")
+    console.print(
+        f"run id: [bold]{run_id}[/]  ({experiment.name or 'unnamed'}, {experiment.env_id})"
+    )
     _drive(engine, run_id, workers=workers, address=address, storage=storage, db=db)
 
 
@@ -211,7 +244,9 @@ def status(
     with user_errors():
         engine = existing_engine(db)
         with session_scope(engine) as session:
-            data: Any = run_status(session, run_id) if run_id is not None else runs_overview(session)
+            data: Any = (
+                run_status(session, run_id) if run_id is not None else runs_overview(session)
+            )
     if as_json:
         typer.echo(json.dumps(data, indent=2))
         return
@@ -227,7 +262,12 @@ def status(
     console.print("jobs: " + ", ".join(f"{k} {v}" for k, v in sorted(data["jobs"].items())))
     rows = []
     for it in data["iterations"]:
-        row = {"t": it["index"], "state": it["state"], "gamma": it["gamma"], "J": it["subdominance"]}
+        row = {
+            "t": it["index"],
+            "state": it["state"],
+            "gamma": it["gamma"],
+            "J": it["subdominance"],
+        }
         for f in data["features"]:
             row[f"w[{f}]"] = it["weights"][f]
             row[f"alpha[{f}]"] = it["alphas"][f]
@@ -248,14 +288,21 @@ def rows_table(title: str, rows: list[dict[str, Any]]) -> Any:
     for key in rows[0]:
         table.add_column(str(key), overflow="fold")
     for row in rows:
-        table.add_row(*("" if v is None else fmt(v) if not isinstance(v, dict) else json.dumps(v) for v in row.values()))
+        table.add_row(
+            *(
+                "" if v is None else fmt(v) if not isinstance(v, dict) else json.dumps(v)
+                for v in row.values()
+            )
+        )
     return table
 
 
 @app.command()
 def pool(
     run_id: int,
-    iteration: Annotated[int | None, typer.Option("--iteration", help="After iteration T (-1: the initial pool).")] = None,
+    iteration: Annotated[
+        int | None, typer.Option("--iteration", help="After iteration T (-1: the initial pool).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
     """The working pool (demonstrations D) as it stood after iteration T."""
@@ -268,8 +315,12 @@ def pool(
             features = run_status(session, run_id)["features"]
     rows = [
         {
-            "rank": m["rank"], "model": m["model"], "origin": m["origin"], "joined": m["joined"],
-            **{f: (m["features"] or {}).get(f) for f in features}, "return": m["return"],
+            "rank": m["rank"],
+            "model": m["model"],
+            "origin": m["origin"],
+            "joined": m["joined"],
+            **{f: (m["features"] or {}).get(f) for f in features},
+            "return": m["return"],
         }
         for m in members
     ]
@@ -317,9 +368,13 @@ def sql(
 
 @app.command()
 def train(
-    weights: Annotated[str, typer.Option("--weights", help="Reward weights, e.g. torque=-1,fall=0 (others 1).")] = "",
+    weights: Annotated[
+        str, typer.Option("--weights", help="Reward weights, e.g. torque=-1,fall=0 (others 1).")
+    ] = "",
     algo: Annotated[str, typer.Option("--algo", help="ppo | td3 | sac")] = "ppo",
-    env_id: Annotated[str, typer.Option("--env", help="A gymnasium env with a components adapter.")] = "BipedalWalker-v3",
+    env_id: Annotated[
+        str, typer.Option("--env", help="A gymnasium env with a components adapter.")
+    ] = "BipedalWalker-v3",
     timesteps: Annotated[int, typer.Option("--timesteps", min=1)] = 300_000,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Evaluation episodes.")] = 10,
@@ -332,20 +387,31 @@ def train(
 
     with user_errors():
         try:
-            parsed = {k.strip(): float(v) for k, v in (p.split("=", 1) for p in weights.split(",") if p.strip())}
+            parsed = {
+                k.strip(): float(v)
+                for k, v in (p.split("=", 1) for p in weights.split(",") if p.strip())
+            }
         except ValueError:
             fail(f"--weights expects name=number pairs separated by commas, got {weights!r}")
         engine = writable_engine(db)
         try:
             summary = train_and_store(
-                engine, env_id=env_id, algo=algo, weights=parsed, timesteps=timesteps, seed=seed,
-                episodes=episodes, storage=storage, progress=_bar(timesteps),
+                engine,
+                env_id=env_id,
+                algo=algo,
+                weights=parsed,
+                timesteps=timesteps,
+                seed=seed,
+                episodes=episodes,
+                storage=storage,
+                progress=_bar(timesteps),
             )
         except ValueError as err:
             fail(str(err))
     console.print(
         per_feature_table(
-            f"model {summary['model']}: mean over {episodes} episodes (raw costs, lower is better); "
+            f"model {summary['model']}: mean over {episodes} episodes "
+            "(raw costs, lower is better); "
             f"return {summary['return']:.1f}",
             {"cost": summary["costs"]},
             summary["costs"],

@@ -30,7 +30,9 @@ def fmt(value: Any) -> str:
     return str(value)
 
 
-def per_feature_table(title: str, rows: Mapping[str, Mapping[str, Any]], features: Iterable[str]) -> Table:
+def per_feature_table(
+    title: str, rows: Mapping[str, Mapping[str, Any]], features: Iterable[str]
+) -> Table:
     """One row per quantity (w, alpha, ...), one column per feature."""
     names = list(features)
     table = Table(title=title, title_justify="left")
@@ -71,7 +73,9 @@ class RichReporter:
             console=self.console,
             transient=False,
         )
-        self.run_task = self.progress.add_task("run: pool initialisation", total=iterations, kind="run")
+        self.run_task = self.progress.add_task(
+            "run: pool initialisation", total=iterations, kind="run"
+        )
         self.jobs: dict[int, TaskID] = {}
         self.started = time.monotonic()
 

@@ -56,7 +56,9 @@ def job_state_counts(session: Session, run_id: int) -> dict[str, int]:
 
 
 def iteration_row(session: Session, run_id: int, index: int) -> Iteration | None:
-    return session.scalar(select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index))
+    return session.scalar(
+        select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index)
+    )
 
 
 def last_iteration(session: Session, run_id: int) -> Iteration | None:
@@ -107,7 +109,9 @@ class Member:
     member_rank: int
 
 
-def pool_members(session: Session, run_id: int, *, after_iteration: int | None = None) -> list[Member]:
+def pool_members(
+    session: Session, run_id: int, *, after_iteration: int | None = None
+) -> list[Member]:
     """The working set D after `after_iteration` (None: now), in member order."""
     query = select(PoolEvent).where(PoolEvent.run_id == run_id)
     if after_iteration is not None:

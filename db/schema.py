@@ -47,7 +47,10 @@ def check_schema(engine: Engine, *, allow_empty: bool = True) -> str | None:
         if not allow_empty:
             raise SchemaError("the database has no minsub-orch schema (no run was ever written)")
         return None
-    known = {script.revision for script in ScriptDirectory.from_config(_alembic_config()).walk_revisions()}
+    known = {
+        script.revision
+        for script in ScriptDirectory.from_config(_alembic_config()).walk_revisions()
+    }
     if revision not in known:
         raise SchemaError(
             f"the database has schema version {revision!r}, unknown to this minsub-orch "

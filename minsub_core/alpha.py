@@ -20,6 +20,8 @@ from minsub_core.subdominance import _diff_t, _hinges_t, _support_t
 def _exact_alpha(dt: FloatArray, lam: float, lo: float, hi: float) -> FloatArray:
     """Unchecked exact minimiser from ``dt = f* - f_j`` ``(K, N)``; one sort per feature.
 
+    Loops over the K features (vectorised over N: no loop over demonstrations).
+
     For a >= 0 the hinge of j is active for every a when ``d_jk >= 0`` and for ``a < b_j``
     when ``d_jk < 0``, with breakpoint ``b_j = -1/d_jk``. Sorting ``d`` ascending sorts the
     breakpoints ascending too (``-1/d`` increases with d on d < 0) and puts the always-active
@@ -33,23 +35,25 @@ def _exact_alpha(dt: FloatArray, lam: float, lo: float, hi: float) -> FloatArray
     piecewise linear and may be flat, this gives the smallest minimiser, as section 4 asks).
     """
     k, n = dt.shape
-    d = np.sort(dt, axis=1)  # most negative first
-    brk = np.full_like(d, np.inf)
-    with np.errstate(over="ignore"):  # -1/d for subnormal d overflows to inf: never leaves
-        np.divide(-1.0, d, out=brk, where=d < 0)
-    suffix = np.cumsum(d[:, ::-1], axis=1)[:, ::-1]  # S_0 .. S_(N-1)
-    with np.errstate(over="ignore"):  # lam * (huge breakpoint) -> inf is the right answer
-        # Right-end derivative >= 0 (lam == 0 compares the slope alone: 0 * inf would be NaN).
-        cond = (suffix + (n * lam) * brk >= 0) if lam > 0 else (suffix >= 0)
-    # First segment that holds the minimiser; the last one (i = N, slope S_N = 0 plus
-    # lam * a) always does, which also guards float noise in S.
-    idx = np.where(cond.any(axis=1), np.argmax(cond, axis=1), n)
-    rows = np.arange(k)
-    a = np.where(idx > 0, brk[rows, np.maximum(idx - 1, 0)], 0.0)
-    if lam > 0:
-        s_idx = np.where(idx < n, suffix[rows, np.minimum(idx, n - 1)], 0.0)
-        a = np.maximum(a, -s_idx / (n * lam))
-    return np.clip(a, lo, hi)
+    out = np.empty(k)
+    for r in range(k):  # loop over features only (K is tiny); each row stays in cache
+        d = np.sort(dt[r])  # most negative first
+        brk = np.full(n, np.inf)
+        with np.errstate(over="ignore"):  # -1/d for subnormal d overflows to inf: never leaves
+            np.divide(-1.0, d, out=brk, where=d < 0)
+        suffix = np.cumsum(d[::-1])[::-1]  # S_0 .. S_(N-1)
+        with np.errstate(over="ignore"):  # lam * (huge breakpoint) -> inf is the right answer
+            # Right-end derivative >= 0 (lam == 0 compares the slope alone: 0 * inf is NaN).
+            cond = (suffix + (n * lam) * brk >= 0) if lam > 0 else (suffix >= 0)
+        # First segment that holds the minimiser; the last one (i = N, slope S_N = 0 plus
+        # lam * a) always does, which also guards float noise in S.
+        i = int(np.argmax(cond)) if cond.any() else n
+        a = float(brk[i - 1]) if i > 0 else 0.0
+        if lam > 0:
+            s_i = float(suffix[i]) if i < n else 0.0
+            a = max(a, -s_i / (n * lam))
+        out[r] = a
+    return np.clip(out, lo, hi)
 
 
 def exact_alpha(

@@ -6,9 +6,10 @@ as a resumed coordinator may, is harmless.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
+
+from workers.models import model_hash
 
 DEFAULT_STORAGE = "minsub-runs"
 
@@ -34,7 +35,8 @@ def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
 
 
 def read_artifact(path: Path, expected_hash: str | None = None) -> bytes:
+    """The artifact's bytes, checked against its content hash (`workers.models.model_hash`)."""
     data = path.read_bytes()
-    if expected_hash is not None and hashlib.sha256(data).hexdigest() != expected_hash:
+    if expected_hash is not None and model_hash(data) != expected_hash:
         raise ValueError(f"artifact {path} does not match its hash {expected_hash[:12]}")
     return data

@@ -140,7 +140,9 @@ class ExperimentConfig(_Strict):
     its last one, at the price of bit-for-bit resume."""
     minsub: MinSubConfig = Field(default_factory=MinSubConfig)
     """The MinSub constants."""
-    pool: PoolConfig = Field(default_factory=lambda: PoolConfig(novices=[NoviceConfig(name="default")]))
+    pool: PoolConfig = Field(
+        default_factory=lambda: PoolConfig(novices=[NoviceConfig(name="default")])
+    )
     """The initial pool."""
 
     @model_validator(mode="after")

@@ -81,7 +81,9 @@ class RunFailedError(RuntimeError):
 def train_weights(config: ExperimentConfig, w: dict[str, float]) -> dict[str, float]:
     """The reward weights of ALGORITHM.md section 2: w_k on F, u_k (default 1) elsewhere."""
     components = adapter_for(config.env_id).components
-    return {c: float(w[c]) if c in w else float(config.fixed_weights.get(c, 1.0)) for c in components}
+    return {
+        c: float(w[c]) if c in w else float(config.fixed_weights.get(c, 1.0)) for c in components
+    }
 
 
 def job_spec_dict(
@@ -303,7 +305,9 @@ class Coordinator:
                 else:
                     retry = self._job_state(outcome.key) == "pending"
                     self.reporter.job_finished(
-                        outcome.key, labels[outcome.key], ok=False,
+                        outcome.key,
+                        labels[outcome.key],
+                        ok=False,
                         message=f"{outcome.error} ({'retrying' if retry else 'giving up'})",
                     )
                     if retry:
@@ -348,9 +352,13 @@ class Coordinator:
             if spec["parent_model_id"] is not None:
                 parent = session.get(Model, spec["parent_model_id"])
                 assert parent is not None
-                parent_ref = self.dispatcher.share(parent.id, read_artifact(Path(parent.artifact_path)))
+                parent_ref = self.dispatcher.share(
+                    parent.id, read_artifact(Path(parent.artifact_path))
+                )
             checkpoint_dir = (
-                str(self.storage / "checkpoints" / f"job-{job.id}") if spec["checkpoint_every"] else None
+                str(self.storage / "checkpoints" / f"job-{job.id}")
+                if spec["checkpoint_every"]
+                else None
             )
             job_spec = JobSpec(
                 train=TrainSpec(
@@ -369,7 +377,9 @@ class Coordinator:
             task_id = self.dispatcher.submit(job.id, job_spec, parent_ref)
             job.state, job.attempts = "running", job.attempts + 1
             job.started_at, job.ray_task_id = utcnow(), task_id
-            label = f"novice {job.slot}" if job.kind == POOL else f"t={job.iteration} seed #{job.slot}"
+            label = (
+                f"novice {job.slot}" if job.kind == POOL else f"t={job.iteration} seed #{job.slot}"
+            )
             return label
 
     def _store_outcome(self, outcome: Any) -> bool:
@@ -451,7 +461,11 @@ class Coordinator:
         jobs = repo.jobs_of(session, self.run_id, kind=POOL, iteration=-1)
         failed = [j for j in jobs if j.state != "done"]
         if failed:
-            self._fail(session, f"{len(failed)} novice training(s) failed; see `minsub-orch status {self.run_id}` and resume after fixing the cause")
+            self._fail(
+                session,
+                f"{len(failed)} novice training(s) failed; see `minsub-orch status "
+                f"{self.run_id}` and resume after fixing the cause",
+            )
             return
         members = [repo.Member(j.model_id, j.slot) for j in jobs if j.model_id is not None]
         ids = [m.model_id for m in members]
@@ -472,7 +486,11 @@ class Coordinator:
         for member in members:
             self._describe_model(session, models[member.model_id])
             repo.add_pool_event(
-                session, run_id=self.run_id, iteration=-1, member=member, event="join",
+                session,
+                run_id=self.run_id,
+                iteration=-1,
+                member=member,
+                event="join",
                 reason=f"initial pool: novice {names[member.member_rank]!r}",
             )
         w0 = self.config.minsub.w0 or {f: 1.0 for f in self.space.features}
@@ -481,17 +499,32 @@ class Coordinator:
         if self.config.warm_start and self.config.initial_learner == "best_pool":
             w = np.array([w0[f] for f in self.space.features])
             per_model = self._features(session, ids)
-            best = min(members, key=lambda m: (float(w @ per_model[m.model_id].mean(axis=0)), m.member_rank))
+            best = min(
+                members,
+                key=lambda m: (float(w @ per_model[m.model_id].mean(axis=0)), m.member_rank),
+            )
             parent = best.model_id
         self._schedule_iteration(session, 0, w0, {f: alpha0 for f in self.space.features}, parent)
         run.state = "running"
 
     def _schedule_iteration(
-        self, session: Session, t: int, w: dict[str, float], alpha: dict[str, float], parent: int | None
+        self,
+        session: Session,
+        t: int,
+        w: dict[str, float],
+        alpha: dict[str, float],
+        parent: int | None,
     ) -> None:
         eta = self.params.eta0 / math.sqrt(1 + t)
         session.add(
-            Iteration(run_id=self.run_id, index=t, weights=w, alphas=alpha, eta=eta, parent_model_id=parent)
+            Iteration(
+                run_id=self.run_id,
+                index=t,
+                weights=w,
+                alphas=alpha,
+                eta=eta,
+                parent_model_id=parent,
+            )
         )
         for slot in range(self.config.candidates):
             seed = derive_seed(self.config.seed, "candidate", t, slot)
@@ -502,7 +535,11 @@ class Coordinator:
                 timesteps=self.config.candidate_timesteps,
                 parent_model_id=parent,
             )
-            session.add(Job(run_id=self.run_id, kind=CANDIDATE, iteration=t, slot=slot, seed=seed, spec=spec))
+            session.add(
+                Job(
+                    run_id=self.run_id, kind=CANDIDATE, iteration=t, slot=slot, seed=seed, spec=spec
+                )
+            )
 
     def _apply_update(self, session: Session, t: int) -> None:
         """ALGORITHM.md section 5, steps 3 to 6, and the next iteration: one transaction."""
@@ -538,7 +575,13 @@ class Coordinator:
         else:
             learner = candidates[chosen]
         update = minsub_update(
-            t=t, learner=learner, demos=demos, alpha=alpha, w=w, w0=w0, reference=reference,
+            t=t,
+            learner=learner,
+            demos=demos,
+            alpha=alpha,
+            w=w,
+            w0=w0,
+            reference=reference,
             params=self.params,
         )
         models = repo.models_by_id(session, model_ids)
@@ -556,7 +599,11 @@ class Coordinator:
         it.support_counts_next = {
             f: int(c) for f, c in zip(names, update.support_next.sum(axis=0), strict=True)
         }
-        it.gamma, it.gamma_exact, it.gamma_strict = update.gamma, update.gamma_exact, update.gamma_strict
+        it.gamma, it.gamma_exact, it.gamma_strict = (
+            update.gamma,
+            update.gamma_exact,
+            update.gamma_strict,
+        )
         it.gamma_per_feature = self.space.as_dict(update.gamma_k)
         it.return_mean = float(returns.mean())
         it.return_std = float(returns.std())
@@ -597,9 +644,13 @@ class Coordinator:
 
         self.reporter.iteration(
             IterationSummary(
-                run_id=self.run_id, index=t, iterations=self.config.iterations,
-                weights=dict(it.weights), alphas=dict(it.alphas),
-                support_counts=dict(it.support_counts), gamma=update.gamma,
+                run_id=self.run_id,
+                index=t,
+                iterations=self.config.iterations,
+                weights=dict(it.weights),
+                alphas=dict(it.alphas),
+                support_counts=dict(it.support_counts),
+                gamma=update.gamma,
                 gamma_per_feature=dict(it.gamma_per_feature),
                 chosen_return=float(chosen_model.return_mean or 0.0),
                 weights_next=dict(it.weights_next),
@@ -607,7 +658,9 @@ class Coordinator:
         )
         if self._should_stop(session, t, update.gamma):
             run.state = "done"
-            log.info("run %s done after iteration %s; best model %s", self.run_id, t, run.best_model_id)
+            log.info(
+                "run %s done after iteration %s; best model %s", self.run_id, t, run.best_model_id
+            )
             return
         parent = chosen_model.id if self.config.warm_start else None
         self._schedule_iteration(
@@ -619,16 +672,29 @@ class Coordinator:
             return True
         if gamma < 1.0 or t + 1 < self.config.patience:
             return False
-        recent = [repo.iteration_row(session, self.run_id, i) for i in range(t - self.config.patience + 1, t)]
+        recent = [
+            repo.iteration_row(session, self.run_id, i)
+            for i in range(t - self.config.patience + 1, t)
+        ]
         return all(r is not None and r.gamma == 1.0 for r in recent)
 
     def _augment(
-        self, session: Session, t: int, members: list[repo.Member], learner_id: int, w_next: np.ndarray
+        self,
+        session: Session,
+        t: int,
+        members: list[repo.Member],
+        learner_id: int,
+        w_next: np.ndarray,
     ) -> None:
-        """Gradual data augmentation (ALGORITHM.md section 6): the learner joins, the worst leave."""
+        """Gradual data augmentation (ALGORITHM.md section 6): the learner joins, the worst
+        leave."""
         joined = repo.Member(learner_id, len(self.config.pool.novices) + t)
         repo.add_pool_event(
-            session, run_id=self.run_id, iteration=t, member=joined, event="join",
+            session,
+            run_id=self.run_id,
+            iteration=t,
+            member=joined,
+            event="join",
             reason=f"chosen learner of iteration {t}",
         )
         failpoint("augmentation")
@@ -637,9 +703,15 @@ class Coordinator:
             demos, owners, _ = self._matrix(session, current)
             leaving = demonstrator_to_remove(demos, owners, w_next)
             member = next(m for m in current if m.member_rank == leaving)
-            cost = float(w_next @ self._features(session, [member.model_id])[member.model_id].mean(axis=0))
+            cost = float(
+                w_next @ self._features(session, [member.model_id])[member.model_id].mean(axis=0)
+            )
             repo.add_pool_event(
-                session, run_id=self.run_id, iteration=t, member=member, event="leave",
+                session,
+                run_id=self.run_id,
+                iteration=t,
+                member=member,
+                event="leave",
                 reason=f"largest weighted cost w_{t + 1} . f = {cost:.4g}",
             )
             current.remove(member)

@@ -44,9 +44,7 @@ class TaskOutcome:
     finished_at: float
 
 
-def execute_job(
-    key: int, spec: JobSpec, parent: bytes | None, board: Any | None
-) -> TaskOutcome:
+def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None) -> TaskOutcome:
     """Run one job inside a Ray worker; exceptions become data (with the traceback)."""
     started = time.time()
     node_id = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
@@ -62,8 +60,14 @@ def execute_job(
         result = run_job(spec, progress=report)
     except Exception as exc:
         return TaskOutcome(
-            key, None, f"{type(exc).__name__}: {exc}", traceback.format_exc(), host, node_id,
-            started, time.time(),
+            key,
+            None,
+            f"{type(exc).__name__}: {exc}",
+            traceback.format_exc(),
+            host,
+            node_id,
+            started,
+            time.time(),
         )
     return TaskOutcome(key, result, None, None, host, node_id, started, time.time())
 
@@ -112,7 +116,7 @@ class RayDispatcher:
             else:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job)
-        self._board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+        self._board: Any = ray.remote(num_cpus=0)(ProgressBoard).remote()
         self._refs: dict[ray.ObjectRef, int] = {}
         self._shared: dict[int, ray.ObjectRef] = {}
 
@@ -147,13 +151,16 @@ class RayDispatcher:
             except ray.exceptions.RayError as exc:  # the task's process or node died for good
                 now = time.time()
                 outcomes.append(
-                    TaskOutcome(key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now)
+                    TaskOutcome(
+                        key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now
+                    )
                 )
             self._board.forget.remote(key)
         return outcomes
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
-        return ray.get(self._board.snapshot.remote())
+        snapshot: dict[int, tuple[int, int, float]] = ray.get(self._board.snapshot.remote())
+        return snapshot
 
     def cancel_all(self) -> Sequence[int]:
         keys = list(self._refs.values())

@@ -23,7 +23,7 @@ class FeatureSpace:
     rate_components: frozenset[str]
     pad: bool
     scales: tuple[float, ...] | None = None
-    """s_k; None until the pool is evaluated (then `raw` costs are what scaling is computed from)."""
+    """s_k; None until the pool is evaluated (scaling is computed from `raw` costs)."""
 
     def raw(self, rows: Sequence[EpisodeRow]) -> FloatArray:
         """Length-fair costs of F, unscaled, `(E, K)`."""

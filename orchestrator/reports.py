@@ -1,4 +1,4 @@
-"""Read-side summaries of stored runs, as plain data (the CLI renders them; `--json` prints them)."""
+"""Read-side summaries of stored runs, as plain data (the CLI renders them, or prints JSON)."""
 
 from __future__ import annotations
 
@@ -107,7 +107,14 @@ def pool_at(session: Session, run_id: int, iteration: int | None) -> list[dict[s
 def candidate_features(session: Session, run_id: int) -> list[dict[str, Any]]:
     """Per iteration, every done candidate's features and return (for the plot's bands)."""
     query = (
-        select(Job.iteration, Job.slot, Model.features, Model.return_mean, Iteration.chosen_model_id, Model.id)
+        select(
+            Job.iteration,
+            Job.slot,
+            Model.features,
+            Model.return_mean,
+            Iteration.chosen_model_id,
+            Model.id,
+        )
         .join(Model, Model.id == Job.model_id)
         .join(Iteration, (Iteration.run_id == Job.run_id) & (Iteration.index == Job.iteration))
         .where(Job.run_id == run_id, Job.kind == "candidate", Job.state == "done")

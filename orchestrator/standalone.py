@@ -40,8 +40,14 @@ def train_and_store(
     path = write_artifact(storage_root(storage) / "standalone", out.model, out.model_hash)
     with session_scope(engine) as session:
         model = Model(
-            origin="train", algo=algo, env_id=env_id, weights=dict(weights), seed=seed,
-            timesteps=out.timesteps, artifact_hash=out.model_hash, artifact_path=str(path),
+            origin="train",
+            algo=algo,
+            env_id=env_id,
+            weights=dict(weights),
+            seed=seed,
+            timesteps=out.timesteps,
+            artifact_hash=out.model_hash,
+            artifact_path=str(path),
             return_mean=float(np.mean([r.env_return for r in records])),
         )
         session.add(model)

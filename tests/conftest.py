@@ -10,7 +10,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from support import InlineDispatcher, free_port
+from tests.support import InlineDispatcher, free_port
+
 
 @pytest.fixture
 def inline_dispatcher() -> InlineDispatcher:
@@ -31,9 +32,19 @@ def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     temp = tmp_path_factory.mktemp("ray")
     env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
     subprocess.run(
-        [ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
-         f"--temp-dir={temp}", "--disable-usage-stats"],
-        check=True, env=env, capture_output=True,
+        [
+            ray_bin,
+            "start",
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            f"--temp-dir={temp}",
+            "--disable-usage-stats",
+        ],
+        check=True,
+        env=env,
+        capture_output=True,
     )
     address = f"127.0.0.1:{port}"
     try:

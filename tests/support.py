@@ -7,6 +7,10 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from sqlalchemy import select
+
+from db.engine import make_engine, session_scope
+from db.models import Iteration, Model, PoolEvent, Run, SupportVector
 from orchestrator.config import ExperimentConfig, build_config
 from orchestrator.dispatcher import TaskOutcome, execute_job
 
@@ -90,3 +94,54 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def final_state(url: str, run_id: int) -> dict[str, Any]:
+    """Everything a run decided, keyed by what things are (never by row ids)."""
+    engine = make_engine(url)
+    with session_scope(engine) as s:
+        models = {
+            m.id: m.artifact_hash for m in s.scalars(select(Model).where(Model.run_id == run_id))
+        }
+        its = s.scalars(
+            select(Iteration).where(Iteration.run_id == run_id).order_by(Iteration.index)
+        )
+        iterations = [
+            (
+                it.index,
+                it.state,
+                it.weights,
+                it.alphas,
+                it.weights_next,
+                it.alphas_next,
+                it.gamma,
+                it.gamma_exact,
+                it.subdominance,
+                it.support_counts,
+                it.learner_features,
+                models.get(it.chosen_model_id or -1),
+                it.chosen_candidate,
+                models.get(it.best_model_id or -1),
+            )
+            for it in its
+        ]
+        svs = sorted(
+            (sv.feature, sv.demonstration, models[sv.model_id], sv.hinge)
+            for sv in s.scalars(
+                select(SupportVector).join(Iteration).where(Iteration.run_id == run_id)
+            )
+        )
+        events = sorted(
+            (e.iteration, e.event, e.member_rank, models[e.model_id], e.reason)
+            for e in s.scalars(select(PoolEvent).where(PoolEvent.run_id == run_id))
+        )
+        run = s.get(Run, run_id)
+        assert run is not None
+        return {
+            "state": run.state,
+            "scales": run.scales,
+            "best": models.get(run.best_model_id or -1),
+            "iterations": iterations,
+            "support_vectors": svs,
+            "pool_events": events,
+        }

@@ -142,7 +142,7 @@ class TrainSpec:
             "timesteps": self.timesteps,
             "algo": self.algo,
             "hyperparams": self.hyperparams,
-            "parent": None if self.parent is None else hashlib.sha256(self.parent).hexdigest(),
+            "parent": None if self.parent is None else model_hash(self.parent),
         }
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 

@@ -13,7 +13,7 @@ from sqlalchemy import create_engine, exc, inspect, select, text
 
 from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
 from db.models import Job, Run, RunLock, utcnow
-from db.repository import RunLockedError, STALE_AFTER, acquire_lock, heartbeat, release_lock
+from db.repository import STALE_AFTER, RunLockedError, acquire_lock, heartbeat, release_lock
 from db.schema import SchemaError, check_schema, head_revision, upgrade
 from db.views import VIEWS
 
@@ -53,9 +53,16 @@ def test_upgrade_creates_every_table_and_view(url: str) -> None:
     engine = make_engine(url)
     upgrade(engine)
     inspector = inspect(engine)
-    assert {"runs", "iterations", "jobs", "models", "episodes", "pool_events", "support_vectors", "run_locks"} <= set(
-        inspector.get_table_names()
-    )
+    assert {
+        "runs",
+        "iterations",
+        "jobs",
+        "models",
+        "episodes",
+        "pool_events",
+        "support_vectors",
+        "run_locks",
+    } <= set(inspector.get_table_names())
     assert set(VIEWS) <= set(inspector.get_view_names())
     assert check_schema(engine) == head_revision()
     upgrade(engine)  # idempotent
@@ -127,8 +134,12 @@ def test_the_readonly_engine_refuses_every_write(url: str) -> None:
     readonly = make_readonly_engine(url)
     with readonly.connect() as conn:
         assert conn.execute(text("SELECT count(*) FROM runs")).scalar_one() == 1
-    for statement in ("DELETE FROM runs", "UPDATE runs SET seed = 5", "DROP TABLE episodes",
-                      "CREATE TABLE t (x INTEGER)"):
+    for statement in (
+        "DELETE FROM runs",
+        "UPDATE runs SET seed = 5",
+        "DROP TABLE episodes",
+        "CREATE TABLE t (x INTEGER)",
+    ):
         with pytest.raises(exc.DBAPIError), readonly.begin() as conn:
             conn.execute(text(statement))
     with make_engine(url).connect() as conn:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from support import InlineDispatcher, tiny_config
 from sqlalchemy import func, select
+from tests.support import InlineDispatcher, final_state, tiny_config
 
 from db.engine import make_engine, session_scope
 from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, SupportVector
@@ -24,38 +25,13 @@ def drive(url: str, config: ExperimentConfig, tmp: Path, dispatcher: Any = None)
     upgrade(engine)
     run_id = create_run(engine, config)
     coordinator = Coordinator(
-        engine, run_id, storage_root=tmp / "storage", dispatcher=dispatcher or InlineDispatcher(),
+        engine,
+        run_id,
+        storage_root=tmp / "storage",
+        dispatcher=dispatcher or InlineDispatcher(),
         poll_interval=0.0,
     )
     return run_id, coordinator.drive()
-
-
-def final_state(url: str, run_id: int) -> dict[str, Any]:
-    """Everything a run decided, keyed by what things are (never by row ids)."""
-    engine = make_engine(url)
-    with session_scope(engine) as s:
-        models = {m.id: m.artifact_hash for m in s.scalars(select(Model).where(Model.run_id == run_id))}
-        its = s.scalars(select(Iteration).where(Iteration.run_id == run_id).order_by(Iteration.index))
-        iterations = [
-            (it.index, it.state, it.weights, it.alphas, it.weights_next, it.alphas_next, it.gamma,
-             it.gamma_exact, it.subdominance, it.support_counts, it.learner_features,
-             models.get(it.chosen_model_id or -1), it.chosen_candidate, models.get(it.best_model_id or -1))
-            for it in its
-        ]
-        svs = sorted(
-            (sv.feature, sv.demonstration, models[sv.model_id], sv.hinge)
-            for sv in s.scalars(select(SupportVector).join(Iteration).where(Iteration.run_id == run_id))
-        )
-        events = sorted(
-            (e.iteration, e.event, e.member_rank, models[e.model_id], e.reason)
-            for e in s.scalars(select(PoolEvent).where(PoolEvent.run_id == run_id))
-        )
-        run = s.get(Run, run_id)
-        assert run is not None
-        return {
-            "state": run.state, "scales": run.scales, "best": models.get(run.best_model_id or -1),
-            "iterations": iterations, "support_vectors": svs, "pool_events": events,
-        }
 
 
 def test_run_reaches_the_end_and_records_every_iteration(db_url: str, tmp_path: Path) -> None:
@@ -70,7 +46,7 @@ def test_run_reaches_the_end_and_records_every_iteration(db_url: str, tmp_path: 
         assert [it.index for it in iterations] == [0, 1, 2]
         assert all(it.state == "updated" for it in iterations)
         # w_{t+1} of one iteration is w_t of the next, and sums to sum(w0) = K.
-        for before, after in zip(iterations, iterations[1:], strict=False):
+        for before, after in itertools.pairwise(iterations):
             assert after.weights == before.weights_next
             assert after.alphas == before.alphas_next
         for it in iterations:
@@ -81,11 +57,13 @@ def test_run_reaches_the_end_and_records_every_iteration(db_url: str, tmp_path: 
         assert len(jobs) == 3 + 3 * 2 and all(j.state == "done" and j.attempts == 1 for j in jobs)
         assert s.scalar(select(func.count()).select_from(Episode)) == len(jobs) * 3
         # warm start: iteration t+1's candidates start from iteration t's chosen learner
-        for before, after in zip(iterations, iterations[1:], strict=False):
+        for before, after in itertools.pairwise(iterations):
             assert after.parent_model_id == before.chosen_model_id
 
 
-def test_the_stored_update_is_the_pure_update_of_the_stored_inputs(db_url: str, tmp_path: Path) -> None:
+def test_the_stored_update_is_the_pure_update_of_the_stored_inputs(
+    db_url: str, tmp_path: Path
+) -> None:
     config = tiny_config(iterations=1, augmentation=False)
     run_id, _ = drive(db_url, config, tmp_path)
     engine = make_engine(db_url)
@@ -99,12 +77,24 @@ def test_the_stored_update_is_the_pure_update_of_the_stored_inputs(db_url: str, 
         demos = np.array([[models[m.model_id].features[f] for f in names] for m in members])
         learner = np.array([it.learner_features[f] for f in names])
         update = minsub_update(
-            t=0, learner=learner, demos=demos, alpha=np.ones(3), w=np.ones(3), w0=np.ones(3),
-            reference=demos, params=Coordinator(engine, run_id, storage_root=tmp_path, dispatcher=InlineDispatcher()).params,
+            t=0,
+            learner=learner,
+            demos=demos,
+            alpha=np.ones(3),
+            w=np.ones(3),
+            w0=np.ones(3),
+            reference=demos,
+            params=Coordinator(
+                engine, run_id, storage_root=tmp_path, dispatcher=InlineDispatcher()
+            ).params,
         )
         assert it.subdominance == pytest.approx(update.J, rel=1e-12)
-        assert [it.weights_next[f] for f in names] == pytest.approx(update.w_next.tolist(), rel=1e-12)
-        assert [it.alphas_next[f] for f in names] == pytest.approx(update.alpha_next.tolist(), rel=1e-12)
+        assert [it.weights_next[f] for f in names] == pytest.approx(
+            update.w_next.tolist(), rel=1e-12
+        )
+        assert [it.alphas_next[f] for f in names] == pytest.approx(
+            update.alpha_next.tolist(), rel=1e-12
+        )
         assert it.gamma == update.gamma
         n_sv = s.scalar(select(func.count()).select_from(SupportVector))
         assert n_sv == int(update.support.sum())
@@ -126,7 +116,9 @@ def test_augmentation_keeps_the_pool_size_and_records_why(db_url: str, tmp_path:
         assert len(reference_members(s, run_id)) == 3
         for t in (0, 1):
             assert len(pool_members(s, run_id, after_iteration=t)) == 3
-        events = list(s.scalars(select(PoolEvent).where(PoolEvent.iteration >= 0).order_by(PoolEvent.id)))
+        events = list(
+            s.scalars(select(PoolEvent).where(PoolEvent.iteration >= 0).order_by(PoolEvent.id))
+        )
         assert [e.event for e in events] == ["join", "leave", "join", "leave"]
         assert all(e.reason for e in events)
         assert "largest weighted cost" in events[1].reason
@@ -134,7 +126,7 @@ def test_augmentation_keeps_the_pool_size_and_records_why(db_url: str, tmp_path:
 
 def test_trajectories_mode_has_one_demonstration_per_episode(db_url: str, tmp_path: Path) -> None:
     config = tiny_config(iterations=1, demonstrations="trajectories", augmentation=False)
-    run_id, state = drive(db_url, config, tmp_path)
+    _run_id, state = drive(db_url, config, tmp_path)
     assert state == "done"
     engine = make_engine(db_url)
     with session_scope(engine) as s:
@@ -144,7 +136,9 @@ def test_trajectories_mode_has_one_demonstration_per_episode(db_url: str, tmp_pa
     assert seed_indices <= {0, 1, 2}
 
 
-def test_a_failing_training_is_retried_then_failed_with_its_traceback(db_url: str, tmp_path: Path) -> None:
+def test_a_failing_training_is_retried_then_failed_with_its_traceback(
+    db_url: str, tmp_path: Path
+) -> None:
     # candidate jobs are ids 4 and 5 (after the 3 novices); job 4 always fails
     dispatcher = InlineDispatcher(fail=lambda key, attempt: key == 4)
     config = tiny_config(iterations=1, max_attempts=2, min_candidates=1)
@@ -156,12 +150,16 @@ def test_a_failing_training_is_retried_then_failed_with_its_traceback(db_url: st
         job = s.get(Job, 4)
         assert job is not None and job.state == "failed" and job.attempts == 2
         assert job.error == "FloatingPointError: NaN in the policy loss (injected by the test)"
-        assert job.traceback and job.traceback.startswith("Traceback") and "diverge" in job.traceback
+        assert (
+            job.traceback and job.traceback.startswith("Traceback") and "diverge" in job.traceback
+        )
         it = s.scalars(select(Iteration)).one()
         assert it.n_candidates_done == 1 and it.chosen_candidate == 1
 
 
-def test_too_few_candidates_fail_the_run_and_resume_after_the_fix(db_url: str, tmp_path: Path) -> None:
+def test_too_few_candidates_fail_the_run_and_resume_after_the_fix(
+    db_url: str, tmp_path: Path
+) -> None:
     broken = InlineDispatcher(fail=lambda key, attempt: key in (4, 5))
     config = tiny_config(iterations=1, max_attempts=1, min_candidates=1)
     run_id, state = drive(db_url, config, tmp_path, broken)
@@ -170,7 +168,13 @@ def test_too_few_candidates_fail_the_run_and_resume_after_the_fix(db_url: str, t
     with session_scope(engine) as s:
         run = s.get(Run, run_id)
         assert run is not None and "min_candidates" in (run.message or "")
-    fixed = Coordinator(engine, run_id, storage_root=tmp_path / "storage", dispatcher=InlineDispatcher(), poll_interval=0.0)
+    fixed = Coordinator(
+        engine,
+        run_id,
+        storage_root=tmp_path / "storage",
+        dispatcher=InlineDispatcher(),
+        poll_interval=0.0,
+    )
     assert fixed.drive() == "done"
 
 
@@ -181,4 +185,6 @@ def test_a_second_coordinator_is_refused_while_the_first_heartbeat_is_fresh(db_u
     with session_scope(engine) as s:
         acquire_lock(s, run_id, "other-host:1234")
     with pytest.raises(RunLockedError, match="another coordinator"):
-        Coordinator(engine, run_id, storage_root=Path("unused"), dispatcher=InlineDispatcher()).drive()
+        Coordinator(
+            engine, run_id, storage_root=Path("unused"), dispatcher=InlineDispatcher()
+        ).drive()

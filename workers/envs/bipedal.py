@@ -77,7 +77,7 @@ class BipedalComponents(RewardComponentsWrapper, gym.utils.RecordConstructorArgs
     def _shaping_terms(self) -> tuple[float, float]:
         hull = self._walker.hull
         assert hull is not None
-        return _PROGRESS_COEF * hull.position[0], _POSTURE_COEF * abs(hull.angle)
+        return _PROGRESS_COEF * hull.position.x, _POSTURE_COEF * abs(hull.angle)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -93,16 +93,18 @@ class BipedalComponents(RewardComponentsWrapper, gym.utils.RecordConstructorArgs
         walker = self._walker
         hull = walker.hull
         assert hull is not None
-        x = hull.position[0]
+        x = hull.position.x
         prog, post = _PROGRESS_COEF * x, _POSTURE_COEF * abs(hull.angle)
         prev, self._prev = self._prev, (prog, post)
         if walker.game_over or x < 0:
             self.last_residual = 0.0
             return {"progress": 0.0, "posture": 0.0, "torque": 0.0, "fall": _FALL_REWARD}
-        acts = action.tolist() if isinstance(action, np.ndarray) else [float(a) for a in action]
-        torque = 0.0
-        for a in acts:
-            torque -= _TORQUE_COEF * min(abs(a), 1.0)
+        a0, a1, a2, a3 = (
+            action.tolist() if isinstance(action, np.ndarray) else [float(a) for a in action]
+        )
+        torque = -_TORQUE_COEF * (
+            min(abs(a0), 1.0) + min(abs(a1), 1.0) + min(abs(a2), 1.0) + min(abs(a3), 1.0)
+        )
         progress, posture = (0.0, 0.0) if prev is None else (prog - prev[0], prev[1] - post)
         r = float(reward)
         residual = r - (progress + posture + torque)

@@ -1,0 +1,5 @@
+"""`python -m cli` is `minsub-orch`."""
+
+from cli.app import main
+
+main()

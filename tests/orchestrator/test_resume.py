@@ -1,0 +1,131 @@
+"""Resume after `kill -9` of the coordinator, at each dangerous moment (DESIGN.md, "The job queue
+and resuming"): the resumed run ends in exactly the state of an uninterrupted one.
+
+Each coordinator is a real `minsub-orch` process on a Ray cluster shared by this module; the
+`MINSUB_FAILPOINT` hook SIGKILLs it at a named point (orchestrator/failpoints.py).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+from tests.support import final_state, tiny_config
+
+from db.engine import make_engine, session_scope
+from db.models import Job
+from orchestrator.config import config_to_toml
+
+pytestmark = pytest.mark.slow
+
+CLI = [sys.executable, "-m", "cli"]
+
+
+def minsub(args: list[str], *, env: dict[str, str] | None = None, **kw: Any) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, env=os.environ | (env or {}), timeout=300, **kw
+    )
+
+
+@pytest.fixture(scope="module")
+def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("config") / "tiny.toml"
+    path.write_text(config_to_toml(tiny_config(iterations=2)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(ray_cluster: str, config_file: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    folder = tmp_path_factory.mktemp("uninterrupted")
+    url = f"sqlite:///{folder / 'minsub.db'}"
+    done = minsub(["launch", "--config", str(config_file), "--address", ray_cluster, "--db", url,
+                   "--storage", str(folder / "runs")])
+    assert done.returncode == 0, done.stdout + done.stderr
+    return final_state(url, 1)
+
+
+def job_snapshot(url: str) -> dict[tuple[str, int, int], tuple[str, int]]:
+    with session_scope(make_engine(url)) as s:
+        return {(j.kind, j.iteration, j.slot): (j.state, j.attempts) for j in s.scalars(select(Job))}
+
+
+def integrity(url: str) -> str:
+    with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
+        return str(conn.execute("PRAGMA integrity_check").fetchone()[0])
+
+
+@pytest.mark.parametrize(
+    "failpoint",
+    [
+        "pool_init_job_stored:2",  # during pool initialisation
+        "candidate_job_stored:1",  # while candidates are training
+        "before_update:1",  # the iteration's last job is stored, its update is not
+        "augmentation:1",  # inside the update's transaction, during augmentation
+    ],
+)
+def test_a_killed_coordinator_resumes_to_the_uninterrupted_state(
+    failpoint: str, ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    url = f"sqlite:///{tmp_path / 'minsub.db'}"
+    common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
+    killed = minsub(["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint})
+    assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
+    assert integrity(url) == "ok"
+    before = job_snapshot(url)
+
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert integrity(url) == "ok"
+    after = job_snapshot(url)
+    # No finished job was trained again, none was lost.
+    for key, (state, attempts) in before.items():
+        if state == "done":
+            assert after[key] == ("done", attempts), key
+    assert all(state == "done" for state, _ in after.values())
+    assert final_state(url, 1) == reference
+
+
+def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
+    ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    url = f"sqlite:///{tmp_path / 'minsub.db'}"
+    common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
+    proc = subprocess.Popen([*CLI, "launch", "--config", str(config_file), *common],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        if Path(url.removeprefix("sqlite:///")).exists():
+            states = {s for s, _ in job_snapshot(url).values()} if _has_jobs(url) else set()
+            if "running" in states:
+                break
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "minsub-orch resume 1" in err
+    snapshot = job_snapshot(url)
+    assert "running" not in {s for s, _ in snapshot.values()}
+    with session_scope(make_engine(url)) as s:
+        from db.models import Run
+
+        run = s.get(Run, 1)
+        assert run is not None and run.state == "interrupted"
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert final_state(url, 1) == reference
+
+
+def _has_jobs(url: str) -> bool:
+    try:
+        with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
+            return bool(conn.execute("SELECT count(*) FROM jobs").fetchone()[0])
+    except sqlite3.OperationalError:
+        return False
