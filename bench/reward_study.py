@@ -10,8 +10,11 @@ weightings at one equal budget, each evaluated on the same evaluation seeds:
 Writes docs/REWARD_STUDY.md (measured numbers only), a GIF per walker under docs/img/, and the
 raw results (models and episodes) under --out, from which `--report-only` rewrites the doc.
 
-    python bench/reward_study.py                      # ~300k steps each, sequentially
+    python bench/reward_study.py                      # zoo settings, ~300k steps each
+    python bench/reward_study.py --tag fast --hyperparams '{"n_envs": 16, "n_steps": 256}'
     python bench/reward_study.py --report-only        # rewrite the doc from --out
+
+Each configuration (`--tag`) keeps its results in --out/TAG/; the doc has a section per tag.
 """
 
 from __future__ import annotations
@@ -75,7 +78,7 @@ def run_variant(name: str, args: argparse.Namespace, command: str) -> dict[str, 
             print(f"[{name}] {done}/{total}", flush=True)
 
     result = run_job(spec, progress=progress)
-    out = Path(args.out)
+    out = Path(args.out) / args.tag
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.minsub").write_bytes(result.model)
     record = {
@@ -97,19 +100,75 @@ def run_variant(name: str, args: argparse.Namespace, command: str) -> dict[str, 
         flush=True,
     )
     frames = render_frames(result.model, ENV_ID, seeds[0])
-    gif = write_gif(frames, Path(args.img) / f"reward_study_{name}.gif", every=4, scale=2)
+    gif = write_gif(frames, _gif_path(args, args.tag, name), every=4, scale=2)
     print(f"[{name}] wrote {gif} ({gif.stat().st_size // 1024} KiB)", flush=True)
     return record
 
 
-def write_report(args: argparse.Namespace) -> Path:
-    out = Path(args.out)
-    records = [
-        json.loads((out / f"{n}.json").read_text())
-        for n in VARIANTS
-        if (out / f"{n}.json").exists()
-    ]
+def _gif_path(args: argparse.Namespace, tag: str, name: str) -> Path:
+    return Path(args.img) / f"reward_study_{tag}_{name}.gif"
+
+
+def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) -> list[str]:
     comps = adapter_for(ENV_ID).components
+    r0 = records[0]
+    seeds = [e["seed"] for e in r0["episodes"]]
+    hp = json.dumps(r0["hyperparams"], sort_keys=True)
+    lines = [
+        f"## Configuration `{tag}`",
+        "",
+        f"- Command: `{r0['command']}`",
+        f"- Training seed {r0['seed']}, {r0['timesteps']} timesteps each (PPO rounds the budget up"
+        f" to whole rollouts); PPO hyperparameters: `{hp}`.",
+        f"- Evaluation seeds: {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes per walker).",
+        "",
+        "| walker | weights | "
+        + " | ".join(f"{c} cost" for c in comps)
+        + " | env return | length | outcomes | train time |",
+        "|---" * (len(comps) + 6) + "|",
+    ]
+    for r in records:
+        eps = r["episodes"]
+        outcomes = Counter(e["outcome"] for e in eps)
+        lines.append(
+            f"| {r['name']} | {json.dumps(r['weights']) if r['weights'] else 'all 1'} | "
+            + " | ".join(_fmt([e["costs"][c] for e in eps]) for c in comps)
+            + f" | {_fmt([e['env_return'] for e in eps])}"
+            + f" | {_fmt([float(e['length']) for e in eps])}"
+            + " | "
+            + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
+            + f" | {r['train_seconds']:.0f} s |"
+        )
+    lines += ["", "Per-episode env return (seed: return):", ""]
+    for r in records:
+        per = ", ".join(f"{e['seed']}: {e['env_return']:.1f}" for e in r["episodes"])
+        lines.append(f"- {r['name']}: {per}")
+    lines.append("")
+    for r in records:
+        gif = _gif_path(args, tag, r["name"])
+        if gif.exists():
+            rel = Path(os.path.relpath(gif.resolve(), Path(args.doc).resolve().parent))
+            lines += [
+                f"`{r['name']}`: {CAPTIONS[r['name']]} (evaluation seed {seeds[0]}).",
+                "",
+                f"![{tag} {r['name']}]({rel.as_posix()})",
+                "",
+            ]
+    incomplete = [n for n in VARIANTS if n not in {r["name"] for r in records}]
+    if incomplete:
+        lines += [f"Not finished yet: {', '.join(incomplete)}.", ""]
+    lines += [
+        "Model hashes: "
+        + ", ".join(f"{r['name']} `{r['model_hash'][:16]}`" for r in records)
+        + f". Raw results: `{Path(args.out) / tag}`.",
+        "",
+    ]
+    return lines
+
+
+def write_report(args: argparse.Namespace) -> Path:
+    root = Path(args.out)
+    tags = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
     lines = [
         "# Reward-function study (BipedalWalker-v3)",
         "",
@@ -119,64 +178,24 @@ def write_report(args: argparse.Namespace) -> Path:
         "(ALGORITHM.md section 1; lower is better), raw (not padded to the horizon); the return is",
         "the env's own (all weights 1), whatever the walker was trained on. Mean ± standard",
         "deviation over the evaluation episodes. Every number below was measured by",
-        "`bench/reward_study.py`; nothing is copied from elsewhere.",
+        "`bench/reward_study.py` and written by it; nothing is copied from elsewhere.",
+        f"Machine: {platform.machine()}, Python {platform.python_version()}, one torch thread per",
+        "training, trainings one after another (on a shared 2-core machine: train times are wall",
+        "times under load).",
         "",
     ]
-    if not records:
+    found = False
+    for tag in tags:
+        records = [
+            json.loads((root / tag / f"{n}.json").read_text())
+            for n in VARIANTS
+            if (root / tag / f"{n}.json").exists()
+        ]
+        if records:
+            found = True
+            lines += _section(args, tag, records)
+    if not found:
         lines += ["No results yet: the study has not finished a variant.", ""]
-    else:
-        r0 = records[0]
-        seeds = [e["seed"] for e in r0["episodes"]]
-        lines += [
-            f"- Command: `{r0['command']}`",
-            f"- Training seed {r0['seed']}, {r0['timesteps']} timesteps each (PPO rounds the "
-            "budget up to whole rollouts), PPO with rl-baselines3-zoo's BipedalWalker-v3 "
-            f"hyperparameters: `{json.dumps(r0['hyperparams'], sort_keys=True)}`.",
-            f"- Evaluation seeds: {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes per walker).",
-            f"- Machine: {platform.machine()}, Python {platform.python_version()}, one torch "
-            "thread per training; trainings run one after another.",
-            "",
-            "| walker | weights | "
-            + " | ".join(f"{c} cost" for c in comps)
-            + " | env return | length | outcomes | train time |",
-            "|---" * (len(comps) + 6) + "|",
-        ]
-        for r in records:
-            eps = r["episodes"]
-            outcomes = Counter(e["outcome"] for e in eps)
-            lines.append(
-                f"| {r['name']} | {json.dumps(r['weights']) if r['weights'] else 'all 1'} | "
-                + " | ".join(_fmt([e["costs"][c] for e in eps]) for c in comps)
-                + f" | {_fmt([e['env_return'] for e in eps])}"
-                + f" | {_fmt([float(e['length']) for e in eps])}"
-                + " | "
-                + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
-                + f" | {r['train_seconds']:.0f} s |"
-            )
-        lines += ["", "Per-episode env return (seed: return):", ""]
-        for r in records:
-            per = ", ".join(f"{e['seed']}: {e['env_return']:.1f}" for e in r["episodes"])
-            lines.append(f"- {r['name']}: {per}")
-        lines += ["", "## The walkers", ""]
-        for r in records:
-            gif = Path(args.img) / f"reward_study_{r['name']}.gif"
-            if gif.exists():
-                rel = Path(os.path.relpath(gif.resolve(), Path(args.doc).resolve().parent))
-                lines += [
-                    f"`{r['name']}`: {CAPTIONS[r['name']]} (evaluation seed {seeds[0]}).",
-                    "",
-                    f"![{r['name']}]({rel.as_posix()})",
-                    "",
-                ]
-        incomplete = [n for n in VARIANTS if n not in {r["name"] for r in records}]
-        if incomplete:
-            lines += [f"Not finished yet: {', '.join(incomplete)}.", ""]
-        lines += [
-            "Model hashes: "
-            + ", ".join(f"{r['name']} `{r['model_hash'][:16]}`" for r in records)
-            + f". Raw results: `{args.out}`.",
-            "",
-        ]
     path = Path(args.doc)
     path.write_text("\n".join(lines))
     return path
@@ -190,6 +209,7 @@ def main() -> None:
     p.add_argument("--eval-seed0", type=int, default=1000)
     p.add_argument("--hyperparams", default="{}", help="JSON overrides (default: zoo values)")
     p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--tag", default="zoo", help="name of this configuration (a results folder)")
     p.add_argument("--out", default="/tmp/minsub_reward_study")
     p.add_argument("--img", default=str(ROOT / "docs" / "img"))
     p.add_argument("--doc", default=str(ROOT / "docs" / "REWARD_STUDY.md"))

@@ -267,14 +267,14 @@ def status(
             "state": it["state"],
             "gamma": it["gamma"],
             "J": it["subdominance"],
+            "return": it["chosen_return"],
+            "chosen": it["chosen_model"],
         }
         for f in data["features"]:
-            row[f"w[{f}]"] = it["weights"][f]
-            row[f"alpha[{f}]"] = it["alphas"][f]
-            row[f"|SV|[{f}]"] = (it["support_counts"] or {}).get(f)
-        row["return"] = it["chosen_return"]
-        row["chosen"] = it["chosen_model"]
+            count = (it["support_counts"] or {}).get(f, "-")
+            row[f] = f"{fmt(it['weights'][f])} / {fmt(it['alphas'][f])} / {count}"
         rows.append(row)
+    console.print("per feature: w_t / alpha_t / |SV_k|")
     console.print(rows_table("iterations", rows))
 
 

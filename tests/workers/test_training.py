@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
 import pickle
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -76,10 +79,25 @@ def _vector(episodes: list[EpisodeRecord]) -> list[tuple[Any, ...]]:
 def test_same_spec_twice_gives_same_model_and_evaluation(parent: TrainOutput) -> None:
     again = train(_spec(weights={"effort": 2.0}))
     assert again.model_hash == parent.model_hash
-    assert again.model == parent.model  # the artifact's bytes are deterministic too
+    # In one process the bytes are equal too; across processes only the hash is (below).
+    assert again.model == parent.model
     assert _vector(evaluate(parent.model, CURSOR, SEEDS)) == _vector(
         evaluate(again.model, CURSOR, SEEDS)
     )
+
+
+def test_same_hash_in_another_process(parent: TrainOutput) -> None:
+    # A Ray worker is another process, with another PYTHONHASHSEED: the pickled part of the SB3
+    # zip may differ there, the content hash must not.
+    code = (
+        "from workers.training import TrainSpec, train;"
+        f"print(train(TrainSpec({CURSOR!r}, {{'effort': 2.0}}, 0, 512)).model_hash)"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    assert out.stdout.strip().splitlines()[-1] == parent.model_hash
 
 
 def test_different_seed_or_weights_give_different_models(parent: TrainOutput) -> None:

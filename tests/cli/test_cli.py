@@ -1,0 +1,239 @@
+"""The command line, driven with typer's CliRunner (and once as the installed program)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.app import app
+from cli.console import console, errors
+from db.engine import make_engine
+from db.schema import upgrade
+from orchestrator.config import config_to_toml
+from orchestrator.coordinator import Coordinator, create_run
+from tests.support import InlineDispatcher, free_port, tiny_config
+
+runner = CliRunner()
+
+
+@pytest.fixture(autouse=True)
+def wide_console() -> None:
+    """Tables are checked for their text, not for how an 80-column terminal wraps it."""
+    console.width = 250
+    errors.width = 250
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A database holding one finished tiny run (driven in-process, no Ray)."""
+    folder = tmp_path_factory.mktemp("finished")
+    url = f"sqlite:///{folder / 'minsub.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=2))
+    coordinator = Coordinator(
+        engine, run_id, storage_root=folder / "runs", dispatcher=InlineDispatcher(), poll_interval=0
+    )
+    assert coordinator.drive() == "done"
+    return url
+
+
+def invoke(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, list(args))
+    return result.exit_code, result.output + (result.stderr if result.stderr_bytes else "")
+
+
+# Reading a run ---------------------------------------------------------------------------------
+
+
+def test_status_lists_runs_and_details_one(finished_run: str) -> None:
+    code, out = invoke("status", "--db", finished_run)
+    assert code == 0 and "done" in out and "2/2" in out
+    code, out = invoke("status", "1", "--db", finished_run)
+    assert code == 0 and "iterations" in out and "gamma" in out
+
+
+def test_status_json_has_the_documented_shape(finished_run: str) -> None:
+    code, out = invoke("status", "1", "--json", "--db", finished_run)
+    assert code == 0
+    data = json.loads(out)
+    assert data["state"] == "done"
+    assert [it["index"] for it in data["iterations"]] == [0, 1]
+    features = {"time", "effort", "precision"}
+    for it in data["iterations"]:
+        for key in ("weights", "alphas", "support_counts", "learner_features"):
+            assert set(it[key]) == features, key
+        assert 0.0 <= it["gamma"] <= 1.0
+        assert isinstance(it["chosen_model"], int)
+
+
+def test_pool_shows_the_working_set_after_an_iteration(finished_run: str) -> None:
+    code, initial = invoke("pool", "1", "--iteration", "-1", "--db", finished_run)
+    assert code == 0 and "novice 'default'" in initial and "chosen learner" not in initial
+    code, later = invoke("pool", "1", "--iteration", "1", "--db", finished_run)
+    assert code == 0 and "chosen learner of iteration" in later
+
+
+@pytest.mark.parametrize("fmt", ["table", "csv", "json"])
+def test_sql_reads_the_views_in_every_format(finished_run: str, fmt: str) -> None:
+    code, out = invoke(
+        "sql",
+        "SELECT iteration, gamma FROM iteration_summary ORDER BY iteration",
+        "--format",
+        fmt,
+        "--db",
+        finished_run,
+    )
+    assert code == 0, out
+    if fmt == "json":
+        assert [row["iteration"] for row in json.loads(out)] == [0, 1]
+    elif fmt == "csv":
+        assert out.splitlines()[0] == "iteration,gamma" and len(out.splitlines()) == 3
+    else:
+        assert "2 row(s)" in out
+
+
+@pytest.mark.parametrize(
+    "statement",
+    [
+        "DELETE FROM runs",
+        "UPDATE runs SET state = 'x'",
+        "DROP VIEW pool_history",
+        "INSERT INTO runs (config) VALUES ('{}')",
+        "PRAGMA query_only = OFF; DELETE FROM runs",
+    ],
+)
+def test_sql_refuses_writes(finished_run: str, statement: str) -> None:
+    code, out = invoke("sql", statement, "--db", finished_run)
+    assert code != 0
+    assert "read-only" in out or "SQL error" in out
+    with sqlite3.connect(finished_run.removeprefix("sqlite:///")) as conn:
+        assert conn.execute("SELECT count(*), min(state) FROM runs").fetchone() == (1, "done")
+
+
+def test_plot_writes_a_png(finished_run: str, tmp_path: Path) -> None:
+    out_file = tmp_path / "run.png"
+    code, out = invoke("plot", "1", "-o", str(out_file), "--db", finished_run)
+    assert code == 0, out
+    assert out_file.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_config_show_round_trips_through_validate(tmp_path: Path) -> None:
+    code, shown = invoke("config", "show", "--preset", "smoke", "--set", "iterations=7")
+    assert code == 0 and "iterations = 7" in shown
+    path = tmp_path / "shown.toml"
+    path.write_text(shown)
+    code, out = invoke("config", "validate", str(path))
+    assert code == 0 and "ok" in out
+
+
+# Bad input: one clear line, exit code 2, nothing written ----------------------------------------
+
+
+def _config_file(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    return str(path)
+
+
+BAD_LAUNCHES = {
+    "unknown key": (
+        ["--config", "{file}"],
+        'env_id = "minsub/CursorPointing-v0"\nspeed = 3\n',
+        "unknown key",
+    ),
+    "wrong type": (["--config", "{file}"], 'iterations = "many"\n', "iterations"),
+    "negative workers": (["--workers", "-1"], None, "greater than or equal to 1"),
+    "negative timesteps": (["--set", "candidate_timesteps=-5"], None, "candidate_timesteps"),
+    "unknown env": (["--set", "env_id=NoSuchEnv-v0"], None, "NoSuchEnv-v0"),
+    "unknown feature": (["--preset", "smoke", "--set", 'features=["speed"]'], None, "speed"),
+    "unknown algorithm": (["--set", "algo=dqn"], None, "algo"),
+    "missing config file": (["--config", "/no/such/file.toml"], None, "does not exist"),
+    "unknown preset": (["--preset", "huge"], None, "unknown preset"),
+    "bad --set": (["--set", "iterations"], None, "key=value"),
+    "nobody at --address": (
+        ["--preset", "smoke", "--address", "127.0.0.1:{port}"],
+        None,
+        "no Ray cluster",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_LAUNCHES))
+def test_bad_launch_input_exits_2_and_writes_nothing(case: str, tmp_path: Path) -> None:
+    args, file_text, expected = BAD_LAUNCHES[case]
+    file = _config_file(tmp_path, file_text) if file_text else ""
+    args = [a.format(file=file, port=free_port()) for a in args]
+    db = tmp_path / "minsub.db"
+    code, out = invoke("launch", *args, "--db", str(db), "--storage", str(tmp_path / "runs"))
+    assert code == 2, out
+    assert expected in out
+    assert not db.exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_database_of_a_newer_schema_is_refused(finished_run: str, tmp_path: Path) -> None:
+    copy = tmp_path / "newer.db"
+    with (
+        sqlite3.connect(finished_run.removeprefix("sqlite:///")) as src,
+        sqlite3.connect(copy) as dst,
+    ):
+        src.backup(dst)  # WAL: a file copy could miss committed pages
+    with sqlite3.connect(copy) as conn:
+        conn.execute("UPDATE alembic_version SET version_num = '9999'")
+    for args in (["status"], ["launch", "--preset", "smoke"], ["resume", "1"], ["sql", "SELECT 1"]):
+        code, out = invoke(*args, "--db", str(copy))
+        assert code == 2, (args, out)
+        assert "newer version" in out
+
+
+@pytest.mark.parametrize(
+    "command", [["status", "99"], ["resume", "99"], ["pool", "99"], ["plot", "99", "-o", "x.png"]]
+)
+def test_a_run_that_does_not_exist_exits_2(finished_run: str, command: list[str]) -> None:
+    code, out = invoke(*command, "--db", finished_run)
+    assert code == 2 and "run 99 does not exist" in out
+
+
+def test_reading_a_database_that_does_not_exist_exits_2(tmp_path: Path) -> None:
+    code, out = invoke("status", "--db", str(tmp_path / "none.db"))
+    assert code == 2 and "does not exist" in out
+    assert not (tmp_path / "none.db").exists()
+
+
+# The installed program, end to end --------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
+    exe = shutil.which("minsub-orch")
+    assert exe, "the console script is installed"
+    config = tmp_path / "tiny.toml"
+    config.write_text(config_to_toml(tiny_config(iterations=2)))
+    done = subprocess.run(
+        [exe, "launch", "--preset", "smoke", "--config", str(config), "--workers", "2"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0"},
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.splitlines()[0].startswith("run id: 1")
+    with sqlite3.connect(tmp_path / "minsub.db") as conn:
+        assert conn.execute("SELECT state FROM runs").fetchall() == [("done",)]
+        assert conn.execute(
+            "SELECT count(*) FROM iterations WHERE state = 'updated'"
+        ).fetchone() == (2,)
+        assert conn.execute("SELECT count(*) FROM jobs WHERE state != 'done'").fetchone() == (0,)
+        hosts = conn.execute("SELECT DISTINCT node_id FROM jobs").fetchall()
+        assert all(h[0] for h in hosts)
+        assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    assert list((tmp_path / "minsub-runs" / "run-1" / "models").glob("*.zip"))
+    assert (tmp_path / "minsub-runs" / "run-1" / "run.log").read_text()
