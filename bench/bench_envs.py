@@ -16,7 +16,9 @@ the per-repeat ratios (each variant against the ``raw`` block run next to it).
 
 A paired cross-check (wall clock): ``BipedalComponents`` over a thin timer wrapper, timing both the
 whole step and the inner env's step in the same call; their difference is the wrapper's own cost
-(slightly overestimated: it includes one extra wrapper call).
+(slightly overestimated: it includes one extra wrapper call). On a loaded machine the wall-clock
+inner step is inflated by the other processes, so its percentage understates; the absolute cost
+against the CPU-time raw step is the figure to read.
 
 Run: ``python bench/bench_envs.py [--env-id BipedalWalker-v3] [--repeats 61] [--steps 500]``.
 """
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     own = statistics.median(overheads)
     print(
-        f"paired: BipedalComponents' own cost {own * 1e6:.2f} us/step, "
+        f"paired: BipedalComponents' own cost {own * 1e6:.2f} us/step (wall clock) = "
+        f"{own / raw:.2%} of the raw median step above, "
         f"{statistics.median(own_ratios):.2%} of the inner step timed in the same calls"
     )
 

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import orjson
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
@@ -49,10 +50,22 @@ def make_engine(url: str | None = None) -> Engine:
         database = make_url(resolved).database
         if database and database != ":memory:":
             Path(database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(resolved, connect_args={"timeout": BUSY_TIMEOUT_MS / 1000})
+        engine = create_engine(
+            resolved,
+            connect_args={"timeout": BUSY_TIMEOUT_MS / 1000},
+            json_serializer=_dumps,
+            json_deserializer=orjson.loads,
+        )
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(resolved, pool_pre_ping=True)
+    return create_engine(
+        resolved, pool_pre_ping=True, json_serializer=_dumps, json_deserializer=orjson.loads
+    )
+
+
+def _dumps(value: Any) -> str:
+    # orjson: the hot path of an update over a large pool decodes one JSON object per episode.
+    return orjson.dumps(value).decode()
 
 
 def make_readonly_engine(url: str | None = None) -> Engine:

@@ -145,15 +145,19 @@ def add_pool_event(
     )
 
 
-def add_support_vectors(session: Session, rows: list[dict[str, Any]]) -> None:
-    """Bulk insert (Core executemany): an iteration over a large pool has many of them."""
+def _bulk_insert(session: Session, table: Any, rows: list[dict[str, Any]]) -> None:
+    """Core executemany on the session's connection (same transaction), skipping the ORM's
+    per-row bookkeeping: an iteration over a large pool writes hundreds of thousands of rows."""
     if rows:
-        session.execute(insert(SupportVector), rows)
+        session.connection().execute(insert(table), rows)
+
+
+def add_support_vectors(session: Session, rows: list[dict[str, Any]]) -> None:
+    _bulk_insert(session, SupportVector.__table__, rows)
 
 
 def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:
-    if rows:
-        session.execute(insert(Episode), rows)
+    _bulk_insert(session, Episode.__table__, rows)
 
 
 # The run lock ------------------------------------------------------------------------------------

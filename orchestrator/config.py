@@ -42,20 +42,10 @@ class PoolConfig(_Strict):
 
     timesteps: int = Field(default=120_000, gt=0)
     """Default training budget of each novice."""
-    novices: list[NoviceConfig] = Field(default_factory=list)
+    novices: list[NoviceConfig] = Field(min_length=1)
     """Novices trained under deliberately skewed weights, so that none is good on every feature."""
-    import_models: list[int] = Field(default_factory=list)
-    """Ids of stored models (from any run in the database) used as the pool instead of training."""
     size: int | None = Field(default=None, ge=1)
     """Largest size of the working set D under augmentation; default: the initial pool's size."""
-
-    @model_validator(mode="after")
-    def _one_source(self) -> PoolConfig:
-        if not self.novices and not self.import_models:
-            raise ValueError("the pool needs `novices` to train or `import_models` to reuse")
-        if self.novices and self.import_models:
-            raise ValueError("give either `novices` or `import_models`, not both")
-        return self
 
 
 class MinSubConfig(_Strict):
@@ -154,7 +144,7 @@ class ExperimentConfig(_Strict):
         return self
 
     def pool_size(self) -> int:
-        return self.pool.size or len(self.pool.novices) or len(self.pool.import_models)
+        return self.pool.size or len(self.pool.novices)
 
 
 def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

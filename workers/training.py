@@ -284,13 +284,17 @@ def build_model(spec: TrainSpec) -> Built:
     # -------------------------------------------------------------------------------------------
     checkpoint = _latest_checkpoint(spec)
     start = 0
-    if checkpoint is not None:
-        data = checkpoint.read_bytes()
-        _copy_in(model, vecnorm, data, what=f"checkpoint {checkpoint}")
-        start = int(read_meta(data)["timesteps"])
-        model.num_timesteps = start
-    elif spec.parent is not None:
-        _copy_in(model, vecnorm, spec.parent, what="parent")
+    try:
+        if checkpoint is not None:
+            data = checkpoint.read_bytes()
+            _copy_in(model, vecnorm, data, what=f"checkpoint {checkpoint}")
+            start = int(read_meta(data)["timesteps"])
+            model.num_timesteps = start
+        elif spec.parent is not None:
+            _copy_in(model, vecnorm, spec.parent, what="parent")
+    except BaseException:
+        venv.close()
+        raise
     return Built(model, venv, vecnorm, hp, start, checkpoint)
 
 

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 import pytest
 from sqlalchemy import func, select
-from tests.support import InlineDispatcher, final_state, tiny_config
 
 from db.engine import make_engine, session_scope
 from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, SupportVector
@@ -18,6 +17,7 @@ from db.schema import upgrade
 from minsub_core import minsub_update
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
+from tests.support import InlineDispatcher, final_state, tiny_config
 
 
 def drive(url: str, config: ExperimentConfig, tmp: Path, dispatcher: Any = None) -> tuple[int, str]:

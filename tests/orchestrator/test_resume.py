@@ -18,20 +18,27 @@ from typing import Any
 
 import pytest
 from sqlalchemy import select
-from tests.support import final_state, tiny_config
 
 from db.engine import make_engine, session_scope
 from db.models import Job
 from orchestrator.config import config_to_toml
+from tests.support import final_state, tiny_config
 
 pytestmark = pytest.mark.slow
 
 CLI = [sys.executable, "-m", "cli"]
 
 
-def minsub(args: list[str], *, env: dict[str, str] | None = None, **kw: Any) -> subprocess.CompletedProcess[str]:
+def minsub(
+    args: list[str], *, env: dict[str, str] | None = None, **kw: Any
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [*CLI, *args], capture_output=True, text=True, env=os.environ | (env or {}), timeout=300, **kw
+        [*CLI, *args],
+        capture_output=True,
+        text=True,
+        env=os.environ | (env or {}),
+        timeout=300,
+        **kw,
     )
 
 
@@ -43,18 +50,33 @@ def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reference(ray_cluster: str, config_file: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def reference(
+    ray_cluster: str, config_file: Path, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Any]:
     folder = tmp_path_factory.mktemp("uninterrupted")
     url = f"sqlite:///{folder / 'minsub.db'}"
-    done = minsub(["launch", "--config", str(config_file), "--address", ray_cluster, "--db", url,
-                   "--storage", str(folder / "runs")])
+    done = minsub(
+        [
+            "launch",
+            "--config",
+            str(config_file),
+            "--address",
+            ray_cluster,
+            "--db",
+            url,
+            "--storage",
+            str(folder / "runs"),
+        ]
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     return final_state(url, 1)
 
 
 def job_snapshot(url: str) -> dict[tuple[str, int, int], tuple[str, int]]:
     with session_scope(make_engine(url)) as s:
-        return {(j.kind, j.iteration, j.slot): (j.state, j.attempts) for j in s.scalars(select(Job))}
+        return {
+            (j.kind, j.iteration, j.slot): (j.state, j.attempts) for j in s.scalars(select(Job))
+        }
 
 
 def integrity(url: str) -> str:
@@ -76,7 +98,9 @@ def test_a_killed_coordinator_resumes_to_the_uninterrupted_state(
 ) -> None:
     url = f"sqlite:///{tmp_path / 'minsub.db'}"
     common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
-    killed = minsub(["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint})
+    killed = minsub(
+        ["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint}
+    )
     assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
     assert integrity(url) == "ok"
     before = job_snapshot(url)
@@ -98,8 +122,12 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
 ) -> None:
     url = f"sqlite:///{tmp_path / 'minsub.db'}"
     common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
-    proc = subprocess.Popen([*CLI, "launch", "--config", str(config_file), *common],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*CLI, "launch", "--config", str(config_file), *common],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         time.sleep(0.5)

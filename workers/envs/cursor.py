@@ -25,8 +25,8 @@ time + effort alone is ``sqrt(time_cost / effort_cost)`` ≈ 0.71 of the maximum
 clicking near the target's centre instead of at its rim costs more steps (time) and, with the
 signal-dependent noise, a slower final approach.
 
-Pure Python and numpy, about 10 µs a step. Pass to ``workers.envs.make("minsub/CursorPointing-v0")`` to get
-``info["reward_components"]``.
+Pure Python and numpy, about 10 µs a step. Build it with
+``workers.envs.make("minsub/CursorPointing-v0")`` to get ``info["reward_components"]``.
 """
 
 from __future__ import annotations

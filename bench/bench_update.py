@@ -1,0 +1,154 @@
+"""The coordinator's iteration update on a large pool, database included.
+
+Builds a run whose working set D holds `--models` models x `--episodes` evaluation episodes as
+trajectory demonstrations (100 x 1,000 = 100,000 by default, synthetic costs), with one
+iteration whose candidates are done, then times `Coordinator._apply_update`: reading the pool's
+episodes, computing the features, the MinSub update, augmentation, writing the iteration, its
+support vectors, pool events and the next iteration's jobs, in one transaction.
+
+    python bench/bench_update.py [--models 100] [--episodes 1000] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from db.engine import make_engine, session_scope
+from db.models import Iteration, Job, Model, Run
+from db.repository import Member, add_episodes, add_pool_event
+from db.schema import upgrade
+from orchestrator.config import build_config
+from orchestrator.coordinator import Coordinator, create_run
+
+COMPONENTS = ("approach", "time", "effort", "precision", "out")
+
+
+def build(url: str, models: int, episodes: int, rng: np.random.Generator) -> int:
+    engine = make_engine(url)
+    upgrade(engine)
+    config = build_config(
+        preset="smoke",
+        overrides={
+            "demonstrations": "trajectories",
+            "eval_episodes": episodes,
+            "iterations": 3,
+            "pool": {"size": models},
+        },
+    )
+    run_id = create_run(engine, config)
+    with session_scope(engine) as s:
+        run = s.get(Run, run_id)
+        assert run is not None
+        run.scales, run.state = [1.0, 1.0, 1.0], "running"
+
+        def model(origin: str, seed: int) -> int:
+            m = Model(
+                run_id=run_id,
+                origin=origin,
+                algo="ppo",
+                env_id=config.env_id,
+                weights={},
+                seed=seed,
+                timesteps=1,
+                artifact_hash="x",
+                artifact_path="x",
+            )
+            s.add(m)
+            s.flush()
+            costs = rng.gamma(2.0, 1.0, size=(episodes, len(COMPONENTS)))
+            add_episodes(
+                s,
+                [
+                    {
+                        "model_id": m.id,
+                        "env_id": config.env_id,
+                        "seed": i,
+                        "seed_index": i,
+                        "length": 100,
+                        "horizon": 100,
+                        "env_return": float(-c.sum()),
+                        "outcome": "time_limit",
+                        "costs": dict(zip(COMPONENTS, map(float, c), strict=True)),
+                    }
+                    for i, c in enumerate(costs)
+                ],
+            )
+            return m.id
+
+        for rank in range(models):
+            add_pool_event(
+                s,
+                run_id=run_id,
+                iteration=-1,
+                member=Member(model("pool_init", rank), rank),
+                event="join",
+                reason="bench",
+            )
+        s.add(
+            Iteration(
+                run_id=run_id,
+                index=0,
+                weights={f: 1.0 for f in run.features},
+                alphas={f: 1.0 for f in run.features},
+                eta=0.5,
+            )
+        )
+        for slot in range(2):
+            s.add(
+                Job(
+                    run_id=run_id,
+                    kind="candidate",
+                    iteration=0,
+                    slot=slot,
+                    seed=slot,
+                    spec={},
+                    state="done",
+                    model_id=model("candidate", slot),
+                )
+            )
+    return run_id
+
+
+class Quiet:
+    workers = 1
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", type=int, default=100)
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    times = []
+    for repeat in range(args.repeats):
+        with tempfile.TemporaryDirectory() as folder:
+            url = f"sqlite:///{Path(folder) / 'bench.db'}"
+            run_id = build(url, args.models, args.episodes, np.random.default_rng(repeat))
+            engine = make_engine(url)
+            coordinator = Coordinator(engine, run_id, storage_root=Path(folder), dispatcher=Quiet())  # type: ignore[arg-type]
+            start = time.perf_counter()
+            with session_scope(engine) as session:
+                coordinator._apply_update(session, 0)
+            times.append(time.perf_counter() - start)
+            with session_scope(engine) as session:
+                it = session.query(Iteration).filter_by(index=0).one()
+                svs = sum((it.support_counts or {}).values())
+    n = args.models * args.episodes
+    print(
+        f"N = {n:,} trajectory demonstrations ({args.models} models x {args.episodes} episodes), K = 3"
+    )
+    print(f"support vectors written: {svs:,}")
+    print(
+        f"update incl. reading the pool and writing the iteration: median {statistics.median(times):.3f} s "
+        f"(runs: {', '.join(f'{t:.3f}' for t in times)})"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Every command the README shows is run, in order, in a fresh folder, and must succeed.
+
+The README's first command (install, then `launch --workers 2` on the 20-minute quick preset) is
+what CI's install step and docs/RESULTS.md cover; it is the one command skipped here.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+QUICK_LAUNCH = "minsub-orch launch --workers 2"
+
+
+def readme_commands() -> list[str]:
+    blocks = re.findall(r"```bash\n(.*?)```", README.read_text(), flags=re.S)
+    lines = [line.strip() for block in blocks for line in block.splitlines()]
+    return [line for line in lines if line.startswith("minsub-orch ")]
+
+
+def test_the_readme_shows_the_walkthrough() -> None:
+    commands = readme_commands()
+    for verb in (
+        "launch",
+        "status",
+        "resume",
+        "pool",
+        "sql",
+        "plot",
+        "config show",
+        "config validate",
+    ):
+        assert any(c.startswith(f"minsub-orch {verb}") for c in commands), verb
+    first = README.read_text().split("```bash\n", 1)[1].splitlines()
+    assert first[0] == f"pip install torch==2.13.0 -e '.[dev]' && {QUICK_LAUNCH}"
+    assert first[1] == "python -m pytest"
+
+
+@pytest.mark.slow
+def test_every_readme_command_runs(tmp_path: Path) -> None:
+    env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0", "COLUMNS": "200"}
+    ran = []
+    for command in readme_commands():
+        if command == QUICK_LAUNCH:
+            continue
+        done = subprocess.run(
+            command, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+        )
+        assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
+        ran.append(command)
+    assert (tmp_path / "run1.png").stat().st_size > 10_000
+    assert len(ran) >= 12
