@@ -141,11 +141,13 @@ def main() -> None:
                 svs = sum((it.support_counts or {}).values())
     n = args.models * args.episodes
     print(
-        f"N = {n:,} trajectory demonstrations ({args.models} models x {args.episodes} episodes), K = 3"
+        f"N = {n:,} trajectory demonstrations "
+        f"({args.models} models x {args.episodes} episodes), K = 3"
     )
     print(f"support vectors written: {svs:,}")
     print(
-        f"update incl. reading the pool and writing the iteration: median {statistics.median(times):.3f} s "
+        "update incl. reading the pool and writing the iteration: "
+        f"median {statistics.median(times):.3f} s "
         f"(runs: {', '.join(f'{t:.3f}' for t in times)})"
     )
 
