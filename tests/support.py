@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
+import signal
 import socket
+import subprocess
+import tempfile
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -145,3 +152,40 @@ def final_state(url: str, run_id: int) -> dict[str, Any]:
             "support_vectors": svs,
             "pool_events": events,
         }
+
+
+class RayNode:
+    """One `ray start ... --block` node in its own process session, so that it, and only it, can
+    be stopped (or killed, to simulate losing a machine): `ray stop` would stop every Ray on the
+    machine, a user's own included."""
+
+    def __init__(self, args: list[str], *, ready_port: int) -> None:
+        ray = shutil.which("ray")
+        assert ray, "the ray CLI is installed with ray[tune]"
+        env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
+        self.process = subprocess.Popen(
+            [ray, "start", *args, "--block", "--disable-usage-stats"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True,
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", ready_port), timeout=1):
+                    return
+            except OSError:
+                if self.process.poll() is not None:
+                    raise RuntimeError(f"ray start {' '.join(args)} exited") from None
+                time.sleep(0.3)
+        self.kill()
+        raise TimeoutError(f"ray start {' '.join(args)}: port {ready_port} never opened")
+
+    def kill(self) -> None:
+        """SIGKILL the node's whole process group: its raylet, its workers, its services."""
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+        self.process.wait(timeout=30)
+
+
+def short_temp_dir() -> str:
+    """Ray's socket paths must fit in 107 bytes: pytest's tmp_path is too deep for them."""
+    return tempfile.mkdtemp(prefix="ray-", dir="/tmp")

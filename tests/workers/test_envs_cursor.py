@@ -9,8 +9,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from workers.envs import CURSOR_ENV_ID, CursorPointingEnv, adapter_for, make
-from workers.envs.cursor import CURSOR_COMPONENTS
+from workers.envs import CURSOR_ENV_ID, CursorPointingEnv, adapter_for, make, register_adapter
+from workers.envs.cursor import CURSOR_ADAPTER, CURSOR_COMPONENTS
+from workers.envs.registry import _ADAPTERS
 
 Policy = Callable[[np.ndarray, gym.Env[Any, Any]], np.ndarray]
 
@@ -163,3 +164,21 @@ def test_ppo_learns_better_than_random_in_20k_steps() -> None:
     # -3.8 with 1 success in 20. Loose thresholds:
     assert ppo_return > rnd_return + 2.0
     assert ppo_success >= 0.5
+
+
+def test_registered_step_limit_is_the_envs_own() -> None:
+    env_id = "minsub-test/CursorShort-v0"
+    gym.register(
+        id=env_id, entry_point="workers.envs.cursor:CursorPointingEnv", max_episode_steps=7
+    )
+    try:
+        register_adapter(env_id, CURSOR_ADAPTER)
+        env = make(env_id)
+        env.reset(seed=0)
+        for _ in range(7):
+            *_, truncated, info = env.step(np.zeros(2, dtype=np.float32))
+        assert truncated and info["outcome"] == "time_limit"
+        assert info["reward_components"]["precision"] < 0.0  # charged by the env itself
+    finally:
+        _ADAPTERS.pop(env_id, None)
+        gym.registry.pop(env_id, None)

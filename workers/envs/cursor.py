@@ -6,9 +6,11 @@ action is the cursor's velocity command ``a`` in ``[-1, 1]^2``; the cursor moves
 ``max_speed * (a + noise * |a| * eps)`` with ``eps ~ N(0, I)``: signal-dependent motor noise, so
 fast movements are imprecise. The episode ends with success when the cursor *clicks* inside the
 target: it is within ``target_radius`` and the command is slow (``|a| <= click_speed``); with
-failure when the cursor leaves the box; with the time limit after ``max_steps`` steps (100). The
-env truncates at ``max_steps`` itself (so that it can charge the end-point error then) and the
-registration's ``max_episode_steps`` is the same 100: to change the horizon pass both,
+failure when the cursor leaves the box; with the time limit after ``max_steps`` steps. The env
+applies that limit itself (so that it can charge the end-point error on the time-limit step): by
+default it is the ``max_episode_steps`` its id was registered with (100 for
+``minsub/CursorPointing-v0``; 100 too for an env built without ``gymnasium.make``). A
+``max_episode_steps`` override in ``make`` is not visible to the env: pass both,
 ``make(CURSOR_ENV_ID, max_steps=N, max_episode_steps=N)``.
 
 Reward components (per step, all reported in ``info`` under ``reward_<name>``):
@@ -68,10 +70,12 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         precision_cost: float = 0.2,
         out_cost: float = 1.0,
         min_distance: float = 0.3,
-        max_steps: int = CURSOR_MAX_STEPS,
+        max_steps: int | None = None,
     ) -> None:
-        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-            raise ValueError(f"max_steps: must be an int >= 1, got {max_steps!r}")
+        if max_steps is not None and (
+            isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
+        ):
+            raise ValueError(f"max_steps: must be an int >= 1 or None, got {max_steps!r}")
         for name, value in {
             "max_speed": max_speed,
             "target_radius": target_radius,
@@ -112,6 +116,7 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._tx = self._ty = 0.0  # target
         self._dist = 0.0
         self._steps = 0
+        self._limit = CURSOR_MAX_STEPS
 
     def _obs(self) -> np.ndarray:
         x, y = self._x, self._y
@@ -130,7 +135,16 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
                 break
         self._x, self._y, self._dist = x, y, dist
         self._steps = 0
+        self._limit = self.max_steps if self.max_steps is not None else self._registered_limit()
         return self._obs(), {"distance": dist}
+
+    def _registered_limit(self) -> int:
+        """The ``max_episode_steps`` this env's id was registered with (default 100)."""
+        spec = self.spec  # set by gymnasium.make, without max_episode_steps
+        registered = gym.registry.get(spec.id) if spec is not None else None
+        if registered is not None and registered.max_episode_steps is not None:
+            return int(registered.max_episode_steps)
+        return CURSOR_MAX_STEPS
 
     def step(
         self, action: np.ndarray
@@ -148,7 +162,7 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         out = abs(self._x) > 1.0 or abs(self._y) > 1.0
         clicked = not out and dist <= self.target_radius and speed <= self.click_speed
         terminated = out or clicked
-        truncated = not terminated and self._steps >= self.max_steps
+        truncated = not terminated and self._steps >= self._limit
         last = terminated or truncated
         comps = {
             "approach": approach,
@@ -177,7 +191,6 @@ def _register() -> None:
             id=CURSOR_ENV_ID,
             entry_point="workers.envs.cursor:CursorPointingEnv",
             max_episode_steps=CURSOR_MAX_STEPS,
-            kwargs={"max_steps": CURSOR_MAX_STEPS},
         )
     register_adapter(CURSOR_ENV_ID, CURSOR_ADAPTER, replace=True)
 
