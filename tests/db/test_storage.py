@@ -154,3 +154,27 @@ def test_sqlite_runs_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar_one() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar_one() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar_one() > 0
+
+
+def test_a_whole_run_and_the_reading_commands_work_on_every_backend(url: str, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.app import app
+    from orchestrator.coordinator import Coordinator, create_run
+    from tests.support import InlineDispatcher, final_state, tiny_config
+
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=2))
+    coordinator = Coordinator(
+        engine, run_id, storage_root=tmp_path, dispatcher=InlineDispatcher(), poll_interval=0
+    )
+    assert coordinator.drive() == "done"
+    assert len(final_state(url, run_id)["iterations"]) == 2
+    runner = CliRunner()
+    for args in (["status", str(run_id), "--json"], ["pool", str(run_id)],
+                 ["sql", "SELECT count(*) AS n FROM pool_history", "--format", "json"]):
+        result = runner.invoke(app, [*args, "--db", url])
+        assert result.exit_code == 0, (args, result.output)
+    refused = runner.invoke(app, ["sql", "DELETE FROM episodes", "--db", url])
+    assert refused.exit_code == 2 and "read-only" in refused.output
