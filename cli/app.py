@@ -476,6 +476,33 @@ def render(
     console.print(f"wrote {output} ({frames} frames)")
 
 
+@app.command()
+def sweep(
+    file: Annotated[Path, typer.Argument(help="A sweep file (TOML, see orchestrator/sweep.py).")],
+    address: AddressOption = None,
+    db: DbOption = None,
+    storage: StorageOption = None,
+) -> None:
+    """A grid of experiments on Ray Tune, each trial one run in the same database; running the
+    same file again resumes it. Prints a summary table at the end."""
+    from orchestrator.artifacts import storage_root
+    from orchestrator.dispatcher import check_address
+    from orchestrator.sweep import load_sweep, run_sweep
+
+    with user_errors():
+        spec, points = load_sweep(file)
+        if address:
+            check_address(address)
+        writable_engine(db)
+    console.print(f"sweep {spec.name}: {len(points)} point(s), {spec.concurrent} at once")
+    rows = run_sweep(
+        spec, points, db=resolve_url(db), storage=storage_root(storage), address=address
+    )
+    console.print(rows_table(f"sweep {spec.name}", rows))
+    if any(str(r["state"]) != "done" for r in rows):
+        fail("some points did not finish; run the same command again to resume them", code=1)
+
+
 @config_app.command("show")
 def config_show(
     config: Annotated[Path | None, typer.Option("--config", help="A TOML config file.")] = None,

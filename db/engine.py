@@ -27,6 +27,12 @@ def resolve_url(url: str | None) -> str:
     chosen = url or os.environ.get("MINSUB_DB") or DEFAULT_DB_URL
     if "://" not in chosen:
         chosen = f"sqlite:///{chosen}"
+    parsed = make_url(chosen)
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+        # Absolute, so that processes with another working directory (Tune trials) agree.
+        chosen = parsed.set(database=str(Path(parsed.database).resolve())).render_as_string(
+            hide_password=False
+        )
     return chosen
 
 

@@ -127,7 +127,9 @@ class RayDispatcher:
         return self._shared[model_id]
 
     def submit(self, key: int, spec: JobSpec, parent: ray.ObjectRef | None) -> str:
-        ref = self._execute.remote(key, spec, parent, self._board)
+        # DEFAULT: never inherit a caller's placement group (a Tune trial's holds no training CPU).
+        task = self._execute.options(scheduling_strategy="DEFAULT")
+        ref = task.remote(key, spec, parent, self._board)
         self._refs[ref] = key
         return ref.hex()
 

@@ -242,7 +242,8 @@ def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
 def test_ray_address_comes_from_the_environment_too(tmp_path: Path) -> None:
     db = tmp_path / "minsub.db"
     result = runner.invoke(
-        app, ["launch", "--preset", "smoke", "--db", str(db)],
+        app,
+        ["launch", "--preset", "smoke", "--db", str(db)],
         env={"RAY_ADDRESS": f"127.0.0.1:{free_port()}"},
     )
     assert result.exit_code == 2 and "no Ray cluster listens at 127.0.0.1" in result.output

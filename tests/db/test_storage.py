@@ -156,7 +156,9 @@ def test_sqlite_runs_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar_one() > 0
 
 
-def test_a_whole_run_and_the_reading_commands_work_on_every_backend(url: str, tmp_path: Path) -> None:
+def test_a_whole_run_and_the_reading_commands_work_on_every_backend(
+    url: str, tmp_path: Path
+) -> None:
     from typer.testing import CliRunner
 
     from cli.app import app
@@ -172,8 +174,11 @@ def test_a_whole_run_and_the_reading_commands_work_on_every_backend(url: str, tm
     assert coordinator.drive() == "done"
     assert len(final_state(url, run_id)["iterations"]) == 2
     runner = CliRunner()
-    for args in (["status", str(run_id), "--json"], ["pool", str(run_id)],
-                 ["sql", "SELECT count(*) AS n FROM pool_history", "--format", "json"]):
+    for args in (
+        ["status", str(run_id), "--json"],
+        ["pool", str(run_id)],
+        ["sql", "SELECT count(*) AS n FROM pool_history", "--format", "json"],
+    ):
         result = runner.invoke(app, [*args, "--db", url])
         assert result.exit_code == 0, (args, result.output)
     refused = runner.invoke(app, ["sql", "DELETE FROM episodes", "--db", url])

@@ -47,15 +47,25 @@ def two_nodes() -> Iterator[tuple[str, RayNode]]:
     try:
         nodes.append(
             RayNode(
-                ["--head", f"--port={port}", "--num-cpus=1", "--node-ip-address=127.0.0.1",
-                 "--include-dashboard=false", f"--temp-dir={temp}"],
+                [
+                    "--head",
+                    f"--port={port}",
+                    "--num-cpus=1",
+                    "--node-ip-address=127.0.0.1",
+                    "--include-dashboard=false",
+                    f"--temp-dir={temp}",
+                ],
                 ready_port=port,
             )
         )
         nodes.append(
             RayNode(
-                [f"--address=127.0.0.1:{port}", "--num-cpus=1", "--node-ip-address=127.0.0.1",
-                 f"--node-manager-port={worker_port}"],
+                [
+                    f"--address=127.0.0.1:{port}",
+                    "--num-cpus=1",
+                    "--node-ip-address=127.0.0.1",
+                    f"--node-manager-port={worker_port}",
+                ],
                 ready_port=worker_port,
             )
         )
@@ -75,8 +85,11 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     engine = make_engine(reference_url)
     upgrade(engine)
     reference = Coordinator(
-        engine, create_run(engine, config), storage_root=tmp_path / "ref",
-        dispatcher=InlineDispatcher(), poll_interval=0,
+        engine,
+        create_run(engine, config),
+        storage_root=tmp_path / "ref",
+        dispatcher=InlineDispatcher(),
+        poll_interval=0,
     )
     assert reference.drive() == "done"
 
@@ -84,9 +97,26 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     config_file.write_text(config_to_toml(config))
     db = tmp_path / "minsub.db"
     launch = subprocess.Popen(
-        [sys.executable, "-m", "cli", "launch", "--config", str(config_file), "--address", address,
-         "--workers", "2", "--db", str(db), "--storage", str(tmp_path / "runs")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "launch",
+            "--config",
+            str(config_file),
+            "--address",
+            address,
+            "--workers",
+            "2",
+            "--db",
+            str(db),
+            "--storage",
+            str(tmp_path / "runs"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
     )
     try:
         nodes: set[str] = set()
