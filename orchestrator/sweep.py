@@ -220,8 +220,9 @@ def run_sweep(
     for index in range(len(results)):
         result = results[index]
         label = result.config["point"]["label"] if result.config else "?"
+        metrics = result.metrics or {}
         row = {"point": label} | {
-            k: result.metrics.get(k)
+            k: metrics.get(k)
             for k in (
                 "run",
                 "state",
