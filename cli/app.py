@@ -384,30 +384,24 @@ def train(
     """One training under given weights (the proposal's reward-function figures), stored as a
     model that `render` can show."""
     from orchestrator.standalone import train_and_store
+    from workers.training import TrainSpec
 
     with user_errors():
         try:
-            parsed = {
-                k.strip(): float(v)
-                for k, v in (p.split("=", 1) for p in weights.split(",") if p.strip())
-            }
+            pairs = (p.split("=", 1) for p in weights.split(",") if p.strip())
+            parsed = {k.strip(): float(v) for k, v in pairs}
         except ValueError:
             fail(f"--weights expects name=number pairs separated by commas, got {weights!r}")
-        engine = writable_engine(db)
         try:
-            summary = train_and_store(
-                engine,
-                env_id=env_id,
-                algo=algo,
-                weights=parsed,
-                timesteps=timesteps,
-                seed=seed,
-                episodes=episodes,
-                storage=storage,
-                progress=_bar(timesteps),
+            spec = TrainSpec(
+                env_id=env_id, weights=parsed, seed=seed, timesteps=timesteps, algo=algo
             )
         except ValueError as err:
             fail(str(err))
+        engine = writable_engine(db)
+        summary = train_and_store(
+            engine, spec, episodes=episodes, storage=storage, progress=_bar(timesteps)
+        )
     console.print(
         per_feature_table(
             f"model {summary['model']}: mean over {episodes} episodes "

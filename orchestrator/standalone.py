@@ -21,19 +21,15 @@ from workers.training import TrainSpec, evaluate, train
 
 def train_and_store(
     engine: Engine,
+    spec: TrainSpec,
     *,
-    env_id: str,
-    algo: str,
-    weights: dict[str, float],
-    timesteps: int,
-    seed: int,
     episodes: int,
     storage: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
-    """Train one policy under `weights`, evaluate it on `episodes` seeds derived from `seed`, and
-    store it as a model of origin `train` (no run). Returns its id, mean costs and return."""
-    spec = TrainSpec(env_id=env_id, weights=weights, seed=seed, timesteps=timesteps, algo=algo)
+    """Train one policy, evaluate it on `episodes` seeds derived from its seed, and store it as a
+    model of origin `train` (no run). Returns its id, mean costs and return."""
+    env_id, algo, seed, weights = spec.env_id, spec.algo, spec.seed, dict(spec.weights)
     out = train(spec, progress=progress)
     seeds = eval_seeds(seed, episodes)
     records = evaluate(out.model, env_id, seeds)

@@ -248,3 +248,47 @@ def test_ray_address_comes_from_the_environment_too(tmp_path: Path) -> None:
     )
     assert result.exit_code == 2 and "no Ray cluster listens at 127.0.0.1" in result.output
     assert not db.exists()
+
+
+@pytest.mark.slow
+def test_train_stores_a_model_that_render_draws(tmp_path: Path) -> None:
+    db = str(tmp_path / "minsub.db")
+    code, out = invoke(
+        "train",
+        "--env",
+        "BipedalWalker-v3",
+        "--weights",
+        "torque=-1,fall=0",
+        "--timesteps",
+        "64",
+        "--episodes",
+        "1",
+        "--db",
+        db,
+        "--storage",
+        str(tmp_path / "runs"),
+    )
+    assert code == 0, out
+    assert "model 1" in out and "torque" in out
+    with sqlite3.connect(db) as conn:
+        weights, origin = conn.execute("SELECT weights, origin FROM models WHERE id = 1").fetchone()
+        assert origin == "train" and json.loads(weights)["torque"] == -1.0
+        assert conn.execute("SELECT count(*) FROM episodes WHERE model_id = 1").fetchone() == (1,)
+    gif = tmp_path / "walker.gif"
+    code, out = invoke("render", "1", "-o", str(gif), "--max-steps", "20", "--db", db)
+    assert code == 0, out
+    assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+
+def test_bad_train_input_exits_2(finished_run: str, tmp_path: Path) -> None:
+    db = tmp_path / "minsub.db"
+    for args, expected in (
+        (["--weights", "torque"], "name=number"),
+        (["--algo", "dqn", "--timesteps", "10"], "algo"),
+        (["--weights", "speed=1", "--timesteps", "10"], "speed"),
+    ):
+        code, out = invoke("train", *args, "--db", str(db))
+        assert code == 2 and expected in out, (args, out)
+        assert not db.exists()
+    code, out = invoke("render", "999", "-o", str(tmp_path / "x.gif"), "--db", finished_run)
+    assert code == 2 and "model 999 does not exist" in out
