@@ -39,7 +39,9 @@ def main() -> None:
         for index, created, updated in iterations:
             tasks = conn.execute(
                 select(Job.train_seconds, Job.eval_seconds).where(
-                    Job.run_id == args.run, Job.kind == "candidate", Job.iteration == index,
+                    Job.run_id == args.run,
+                    Job.kind == "candidate",
+                    Job.iteration == index,
                     Job.state == "done",
                 )
             ).all()
