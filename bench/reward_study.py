@@ -114,6 +114,7 @@ def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) 
     r0 = records[0]
     seeds = [e["seed"] for e in r0["episodes"]]
     hp = json.dumps(r0["hyperparams"], sort_keys=True)
+    rollout = r0["hyperparams"]["n_envs"] * r0["hyperparams"]["n_steps"]
     lines = [
         f"## Configuration `{tag}`",
         "",
@@ -121,6 +122,8 @@ def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) 
         f"- Training seed {r0['seed']}, {r0['timesteps']} timesteps each (PPO rounds the budget up"
         f" to whole rollouts); PPO hyperparameters: `{hp}`.",
         f"- Evaluation seeds: {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes per walker).",
+        f"- PPO updates in this budget: {r0['timesteps'] // rollout} (rollouts of {rollout} steps:"
+        f" {r0['hyperparams']['n_envs']} envs × {r0['hyperparams']['n_steps']} steps).",
         "",
         "| walker | weights | "
         + " | ".join(f"{c} cost" for c in comps)

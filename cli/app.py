@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import signal
 import sys
 import tomllib
 from collections.abc import Callable, Iterator
@@ -147,6 +148,8 @@ def _drive(
         from db.repository import get_run
 
         iterations = int(get_run(session, run_id).config["iterations"])
+    # `docker stop` and batch schedulers send SIGTERM: stop as cleanly as on Ctrl-C.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         with RichReporter(iterations=iterations) as reporter, user_errors():
             coordinator = Coordinator(

@@ -23,12 +23,16 @@ BUSY_TIMEOUT_MS = 30_000
 
 
 def resolve_url(url: str | None) -> str:
-    """`--db` if given, else `$MINSUB_DB`, else `./minsub.db`; a bare path means SQLite."""
+    """`--db` if given, else `$MINSUB_DB`, else `./minsub.db`; a bare path means SQLite (made
+    absolute), and `postgresql://` means PostgreSQL through psycopg 3."""
     chosen = url or os.environ.get("MINSUB_DB") or DEFAULT_DB_URL
     if "://" not in chosen:
         chosen = f"sqlite:///{chosen}"
     parsed = make_url(chosen)
-    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+    if parsed.drivername == "postgresql":
+        # psycopg 3 (the `postgres` extra), not SQLAlchemy's default psycopg2.
+        chosen = parsed.set(drivername="postgresql+psycopg").render_as_string(hide_password=False)
+    elif parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
         # Absolute, so that processes with another working directory (Tune trials) agree.
         chosen = parsed.set(database=str(Path(parsed.database).resolve())).render_as_string(
             hide_password=False

@@ -147,11 +147,12 @@ class ExperimentConfig(_Strict):
         return self.pool.size or len(self.pool.novices)
 
 
-def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """`override` over `base`, tables merged key by key, everything else (lists too) replaced."""
     merged = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _deep_merge(merged[key], value)
+            merged[key] = deep_merge(merged[key], value)
         else:
             merged[key] = value
     return merged
@@ -190,8 +191,8 @@ def build_config(
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {str(file)!r} is not valid TOML: {exc}") from exc
         # A file that names its own pool replaces the preset's rather than merging novice lists.
-        data = _deep_merge(data, from_file)
-    data = _deep_merge(data, overrides or {})
+        data = deep_merge(data, from_file)
+    data = deep_merge(data, overrides or {})
     try:
         config = ExperimentConfig.model_validate(data)
     except ValidationError as exc:

@@ -23,7 +23,6 @@ trainings in flight.
 from __future__ import annotations
 
 import itertools
-import json
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,7 @@ from sqlalchemy import select
 
 from db.engine import make_engine, session_scope
 from db.models import Run
-from orchestrator.config import ConfigError, ExperimentConfig, build_config
+from orchestrator.config import ConfigError, ExperimentConfig, build_config, deep_merge
 
 
 class SweepFile(BaseModel):
@@ -97,7 +96,7 @@ def load_sweep(path: Path) -> tuple[SweepFile, list[Point]]:
     keys = list(sweep.grid)
     for combo in itertools.product(*(sweep.grid[k] for k in keys)):
         values = dict(zip(keys, combo, strict=True))
-        overrides = _merge(sweep.base, _nest(values))
+        overrides = deep_merge(sweep.base, _nest(values))
         label = _label(values)
         overrides["name"] = f"{sweep.name}/{label}"
         try:
@@ -106,16 +105,6 @@ def load_sweep(path: Path) -> tuple[SweepFile, list[Point]]:
             raise ConfigError(f"sweep point {label}: {exc}") from None
         points.append(Point(label, values, config))
     return sweep, points
-
-
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    merged = json.loads(json.dumps(base))
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
 
 
 def _find_run(db: str, name: str) -> int | None:

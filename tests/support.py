@@ -12,6 +12,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
@@ -165,7 +166,10 @@ class RayNode:
         env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
         self.process = subprocess.Popen(
             [ray, "start", *args, "--block", "--disable-usage-stats"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
         )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -189,3 +193,23 @@ class RayNode:
 def short_temp_dir() -> str:
     """Ray's socket paths must fit in 107 bytes: pytest's tmp_path is too deep for them."""
     return tempfile.mkdtemp(prefix="ray-", dir="/tmp")
+
+
+def drive_inline(
+    url: str, config: ExperimentConfig, storage: Path, dispatcher: Any = None
+) -> tuple[int, str]:
+    """Create a run of `config` in `url` and drive it in this process (no Ray): (run id, state)."""
+    from db.schema import upgrade
+    from orchestrator.coordinator import Coordinator, create_run
+
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, config)
+    coordinator = Coordinator(
+        engine,
+        run_id,
+        storage_root=storage,
+        dispatcher=dispatcher or InlineDispatcher(),
+        poll_interval=0.0,
+    )
+    return run_id, coordinator.drive()

@@ -8,10 +8,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy import text
 
-from db.engine import make_engine, make_readonly_engine
-from db.schema import upgrade
-from orchestrator.coordinator import Coordinator, create_run
-from tests.support import InlineDispatcher, tiny_config
+from db.engine import make_readonly_engine
+from tests.support import drive_inline, tiny_config
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "SQL.md"
 QUERIES = re.findall(r"```sql\n(.*?)```", DOC.read_text(), flags=re.S)
@@ -21,12 +19,7 @@ QUERIES = re.findall(r"```sql\n(.*?)```", DOC.read_text(), flags=re.S)
 def finished(tmp_path_factory: pytest.TempPathFactory) -> str:
     folder = tmp_path_factory.mktemp("sqldoc")
     url = f"sqlite:///{folder / 'minsub.db'}"
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = create_run(engine, tiny_config(iterations=2))
-    Coordinator(
-        engine, run_id, storage_root=folder, dispatcher=InlineDispatcher(), poll_interval=0
-    ).drive()
+    assert drive_inline(url, tiny_config(iterations=2), folder) == (1, "done")
     return url
 
 

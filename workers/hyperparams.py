@@ -12,7 +12,9 @@ BipedalWalker defaults are rl-baselines3-zoo's tuned entries for `BipedalWalker-
   (`BipedalWalker-v3`, marked "Tuned").
 - TD3: https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/hyperparams/td3.yml
   (`BipedalWalker-v3`: gamma 0.98, buffer 200000, learning_starts 10000, normal noise 0.1,
-  train_freq one episode, gradient_steps -1, lr 1e-3, net_arch [400, 300]).
+  train_freq one episode, gradient_steps -1, lr 1e-3, net_arch [400, 300]; read off a quoted
+  copy of that entry: the copy of td3.yml checked here was an older one with only
+  `BipedalWalker-v2`, so compare with your zoo version).
 BipedalWalkerHardcore-v3 uses the zoo's own Hardcore entries of the same files (TD3 has none
 there: it uses the BipedalWalker entry).
 

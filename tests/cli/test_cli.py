@@ -14,11 +14,8 @@ from typer.testing import CliRunner
 
 from cli.app import app
 from cli.console import console, errors
-from db.engine import make_engine
-from db.schema import upgrade
 from orchestrator.config import config_to_toml
-from orchestrator.coordinator import Coordinator, create_run
-from tests.support import InlineDispatcher, free_port, tiny_config
+from tests.support import drive_inline, free_port, tiny_config
 
 runner = CliRunner()
 
@@ -35,13 +32,7 @@ def finished_run(tmp_path_factory: pytest.TempPathFactory) -> str:
     """A database holding one finished tiny run (driven in-process, no Ray)."""
     folder = tmp_path_factory.mktemp("finished")
     url = f"sqlite:///{folder / 'minsub.db'}"
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = create_run(engine, tiny_config(iterations=2))
-    coordinator = Coordinator(
-        engine, run_id, storage_root=folder / "runs", dispatcher=InlineDispatcher(), poll_interval=0
-    )
-    assert coordinator.drive() == "done"
+    assert drive_inline(url, tiny_config(iterations=2), folder / "runs") == (1, "done")
     return url
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import create_engine, exc, inspect, select, text
 
-from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
+from db.engine import is_sqlite, make_engine, make_readonly_engine, resolve_url, session_scope
 from db.models import Job, Run, RunLock, utcnow
 from db.repository import STALE_AFTER, RunLockedError, acquire_lock, heartbeat, release_lock
 from db.schema import SchemaError, check_schema, head_revision, upgrade
@@ -31,7 +31,7 @@ def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     if not base:
         pytest.skip("MINSUB_TEST_POSTGRES_URL is not set")
     name = f"minsub_test_{uuid.uuid4().hex[:8]}"
-    admin = create_engine(base, isolation_level="AUTOCOMMIT")
+    admin = create_engine(resolve_url(base), isolation_level="AUTOCOMMIT")
     with admin.connect() as conn:
         conn.execute(text(f"CREATE DATABASE {name}"))
     yield base.rsplit("/", 1)[0] + f"/{name}"
@@ -162,16 +162,10 @@ def test_a_whole_run_and_the_reading_commands_work_on_every_backend(
     from typer.testing import CliRunner
 
     from cli.app import app
-    from orchestrator.coordinator import Coordinator, create_run
-    from tests.support import InlineDispatcher, final_state, tiny_config
+    from tests.support import drive_inline, final_state, tiny_config
 
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = create_run(engine, tiny_config(iterations=2))
-    coordinator = Coordinator(
-        engine, run_id, storage_root=tmp_path, dispatcher=InlineDispatcher(), poll_interval=0
-    )
-    assert coordinator.drive() == "done"
+    run_id, state = drive_inline(url, tiny_config(iterations=2), tmp_path)
+    assert state == "done"
     assert len(final_state(url, run_id)["iterations"]) == 2
     runner = CliRunner()
     for args in (

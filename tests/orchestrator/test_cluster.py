@@ -19,13 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from db.engine import make_engine
-from db.schema import upgrade
 from orchestrator.config import config_to_toml
-from orchestrator.coordinator import Coordinator, create_run
 from tests.support import (
-    InlineDispatcher,
     RayNode,
+    drive_inline,
     final_state,
     free_port,
     short_temp_dir,
@@ -82,16 +79,7 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     address, worker = two_nodes
     config = tiny_config(iterations=3)
     reference_url = f"sqlite:///{tmp_path / 'reference.db'}"
-    engine = make_engine(reference_url)
-    upgrade(engine)
-    reference = Coordinator(
-        engine,
-        create_run(engine, config),
-        storage_root=tmp_path / "ref",
-        dispatcher=InlineDispatcher(),
-        poll_interval=0,
-    )
-    assert reference.drive() == "done"
+    assert drive_inline(reference_url, config, tmp_path / "ref") == (1, "done")
 
     config_file = tmp_path / "tiny.toml"
     config_file.write_text(config_to_toml(config))

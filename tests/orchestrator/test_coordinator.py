@@ -17,21 +17,11 @@ from db.schema import upgrade
 from minsub_core import minsub_update
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
-from tests.support import InlineDispatcher, final_state, tiny_config
+from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config
 
 
 def drive(url: str, config: ExperimentConfig, tmp: Path, dispatcher: Any = None) -> tuple[int, str]:
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = create_run(engine, config)
-    coordinator = Coordinator(
-        engine,
-        run_id,
-        storage_root=tmp / "storage",
-        dispatcher=dispatcher or InlineDispatcher(),
-        poll_interval=0.0,
-    )
-    return run_id, coordinator.drive()
+    return drive_inline(url, config, tmp / "storage", dispatcher)
 
 
 def test_run_reaches_the_end_and_records_every_iteration(db_url: str, tmp_path: Path) -> None:
