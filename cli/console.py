@@ -20,8 +20,8 @@ from rich.table import Table
 
 from orchestrator.progress import IterationSummary
 
-console = Console()
-errors = Console(stderr=True)
+console = Console(log_path=False)
+errors = Console(stderr=True, log_path=False)
 
 
 def fmt(value: Any) -> str:
@@ -35,7 +35,7 @@ def per_feature_table(
 ) -> Table:
     """One row per quantity (w, alpha, ...), one column per feature."""
     names = list(features)
-    table = Table(title=title, title_justify="left")
+    table = Table(title=title or None, title_justify="left")
     table.add_column("")
     for name in names:
         table.add_column(name, justify="right")
@@ -113,11 +113,12 @@ class RichReporter:
             "gamma_k": summary.gamma_per_feature,
             "w_t+1": summary.weights_next,
         }
-        title = (
-            f"iteration {summary.index + 1}/{summary.iterations}  gamma = {summary.gamma:.3f}  "
-            f"return of the chosen learner = {summary.chosen_return:.1f}"
+        self.console.print(
+            f"[bold]iteration {summary.index}[/] ({summary.index + 1} of {summary.iterations}): "
+            f"gamma = {summary.gamma:.3f}, return of the chosen learner = "
+            f"{summary.chosen_return:.1f}"
         )
-        self.console.print(per_feature_table(title, rows, summary.weights))
+        self.console.print(per_feature_table("", rows, summary.weights))
 
     def log(self, text: str) -> None:
         self.console.log(text)

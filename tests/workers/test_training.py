@@ -208,10 +208,10 @@ def test_parent_of_another_algorithm_is_refused(parent: TrainOutput) -> None:
 
 def test_progress_is_reported_up_to_the_total() -> None:
     calls: list[tuple[int, int]] = []
-    train(_spec(timesteps=4096), progress=lambda done, total: calls.append((done, total)))
-    assert calls[0] == (0, 4096)
-    assert calls[-1] == (4096, 4096)
-    assert all(total == 4096 for _, total in calls)
+    train(_spec(timesteps=2304), progress=lambda done, total: calls.append((done, total)))
+    assert calls[0] == (0, 2304)
+    assert calls[-1] == (2304, 2304)
+    assert all(total == 2304 for _, total in calls)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)
     assert len(calls) >= 3  # start, every 2048, end
 
