@@ -67,7 +67,7 @@ def run_episode(
         seed=seed,
         length=len(rewards),
         env_return=math.fsum(rewards),
-        costs={k: -math.fsum(v) for k, v in sums.items()},
+        costs={k: 0.0 - math.fsum(v) for k, v in sums.items()},  # 0.0, never -0.0
         outcome=outcome,
         horizon=horizon(env),
     )
