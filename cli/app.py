@@ -381,6 +381,9 @@ def train(
     timesteps: Annotated[int, typer.Option("--timesteps", min=1)] = 300_000,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Evaluation episodes.")] = 10,
+    hyperparams: Annotated[
+        str, typer.Option("--hyperparams", help="Overrides as JSON, e.g. '{\"n_envs\": 8}'.")
+    ] = "{}",
     db: DbOption = None,
     storage: StorageOption = None,
 ) -> None:
@@ -396,8 +399,17 @@ def train(
         except ValueError:
             fail(f"--weights expects name=number pairs separated by commas, got {weights!r}")
         try:
+            overrides = json.loads(hyperparams)
+        except json.JSONDecodeError as err:
+            fail(f"--hyperparams is not JSON: {err}")
+        try:
             spec = TrainSpec(
-                env_id=env_id, weights=parsed, seed=seed, timesteps=timesteps, algo=algo
+                env_id=env_id,
+                weights=parsed,
+                seed=seed,
+                timesteps=timesteps,
+                algo=algo,
+                hyperparams=overrides,
             )
         except ValueError as err:
             fail(str(err))

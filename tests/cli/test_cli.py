@@ -275,10 +275,13 @@ def test_bad_train_input_exits_2(finished_run: str, tmp_path: Path) -> None:
     db = tmp_path / "minsub.db"
     for args, expected in (
         (["--weights", "torque"], "name=number"),
-        (["--algo", "dqn", "--timesteps", "10"], "algo"),
-        (["--weights", "speed=1", "--timesteps", "10"], "speed"),
+        (["--algo", "dqn"], "algo"),
+        (["--weights", "speed=1"], "speed"),
+        (["--hyperparams", "{n_envs: 8}"], "--hyperparams"),
+        (["--hyperparams", '{"n_envz": 8}'], "n_envz"),
     ):
-        code, out = invoke("train", *args, "--db", str(db))
+        # a tiny budget, so that a validation that lets one through fails fast
+        code, out = invoke("train", "--timesteps", "10", *args, "--db", str(db))
         assert code == 2 and expected in out, (args, out)
         assert not db.exists()
     code, out = invoke("render", "999", "-o", str(tmp_path / "x.gif"), "--db", finished_run)
