@@ -125,31 +125,44 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    times = []
+    times: dict[str, list[float]] = {"cold": [], "warm": []}
     for repeat in range(args.repeats):
-        with tempfile.TemporaryDirectory() as folder:
-            url = f"sqlite:///{Path(folder) / 'bench.db'}"
-            run_id = build(url, args.models, args.episodes, np.random.default_rng(repeat))
-            engine = make_engine(url)
-            coordinator = Coordinator(engine, run_id, storage_root=Path(folder), dispatcher=Quiet())  # type: ignore[arg-type]
-            start = time.perf_counter()
-            with session_scope(engine) as session:
-                coordinator._apply_update(session, 0)
-            times.append(time.perf_counter() - start)
-            with session_scope(engine) as session:
-                it = session.query(Iteration).filter_by(index=0).one()
-                svs = sum((it.support_counts or {}).values())
+        for cache in ("cold", "warm"):
+            with tempfile.TemporaryDirectory() as folder:
+                url = f"sqlite:///{Path(folder) / 'bench.db'}"
+                run_id = build(url, args.models, args.episodes, np.random.default_rng(repeat))
+                engine = make_engine(url)
+                coordinator = Coordinator(
+                    engine,
+                    run_id,
+                    storage_root=Path(folder),
+                    dispatcher=Quiet(),  # type: ignore[arg-type]
+                )
+                if cache == "warm":  # a coordinator that has run earlier iterations of this pool
+                    with session_scope(engine) as session:
+                        coordinator._features(session, [m.id for m in session.query(Model)])
+                start = time.perf_counter()
+                with session_scope(engine) as session:
+                    coordinator._apply_update(session, 0)
+                times[cache].append(time.perf_counter() - start)
+                with session_scope(engine) as session:
+                    it = session.query(Iteration).filter_by(index=0).one()
+                    svs = sum((it.support_counts or {}).values())
     n = args.models * args.episodes
     print(
         f"N = {n:,} trajectory demonstrations "
         f"({args.models} models x {args.episodes} episodes), K = 3"
     )
     print(f"support vectors written: {svs:,}")
-    print(
-        "update incl. reading the pool and writing the iteration: "
-        f"median {statistics.median(times):.3f} s "
-        f"(runs: {', '.join(f'{t:.3f}' for t in times)})"
-    )
+    for cache, label in (
+        ("cold", "a resumed coordinator (reads the pool)"),
+        ("warm", "a running coordinator (pool features cached)"),
+    ):
+        runs = ", ".join(f"{t:.3f}" for t in times[cache])
+        print(
+            f"update incl. writing the iteration, {label}: "
+            f"median {statistics.median(times[cache]):.3f} s (runs: {runs})"
+        )
 
 
 if __name__ == "__main__":

@@ -51,10 +51,10 @@ CAPTIONS = {
 }
 
 
-def _fmt(xs: list[float]) -> str:
+def _fmt(xs: list[float], digits: int = 1) -> str:
     mean = statistics.fmean(xs)
     sd = statistics.pstdev(xs) if len(xs) > 1 else 0.0
-    return f"{mean:.1f} ± {sd:.1f}"
+    return f"{mean + 0.0:.{digits}f} ± {sd:.{digits}f}"
 
 
 def run_variant(name: str, args: argparse.Namespace, command: str) -> dict[str, Any]:
@@ -127,8 +127,8 @@ def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) 
         "",
         "| walker | weights | "
         + " | ".join(f"{c} cost" for c in comps)
-        + " | env return | length | outcomes | train time |",
-        "|---" * (len(comps) + 6) + "|",
+        + " | torque per step | env return | length | outcomes | train time |",
+        "|---" * (len(comps) + 7) + "|",
     ]
     for r in records:
         eps = r["episodes"]
@@ -136,6 +136,7 @@ def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) 
         lines.append(
             f"| {r['name']} | {json.dumps(r['weights']) if r['weights'] else 'all 1'} | "
             + " | ".join(_fmt([e["costs"][c] for e in eps]) for c in comps)
+            + f" | {_fmt([e['costs']['torque'] / e['length'] for e in eps], 3)}"
             + f" | {_fmt([e['env_return'] for e in eps])}"
             + f" | {_fmt([float(e['length']) for e in eps])}"
             + " | "
@@ -171,7 +172,8 @@ def _section(args: argparse.Namespace, tag: str, records: list[dict[str, Any]]) 
 
 def write_report(args: argparse.Namespace) -> Path:
     root = Path(args.out)
-    tags = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    found_tags = [p.name for p in root.iterdir() if p.is_dir()] if root.is_dir() else []
+    tags = sorted(found_tags, key=lambda t: (t != "zoo", t))  # the zoo's settings first
     lines = [
         "# Reward-function study (BipedalWalker-v3)",
         "",
@@ -181,7 +183,9 @@ def write_report(args: argparse.Namespace) -> Path:
         "(ALGORITHM.md section 1; lower is better), raw (not padded to the horizon); the return is",
         "the env's own (all weights 1), whatever the walker was trained on. Mean ± standard",
         "deviation over the evaluation episodes. Every number below was measured by",
-        "`bench/reward_study.py` and written by it; nothing is copied from elsewhere.",
+        '`bench/reward_study.py` and written by it; nothing is copied from elsewhere. "Torque per',
+        'step" is the torque cost divided by the episode length: walkers that fall early spend',
+        "less torque in all, so the raw sum alone understates their rate.",
         f"Machine: {platform.machine()}, Python {platform.python_version()}, one torch thread per",
         "training, trainings one after another (on a shared 2-core machine: train times are wall",
         "times under load).",

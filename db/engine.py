@@ -32,7 +32,9 @@ def resolve_url(url: str | None) -> str:
     if parsed.drivername == "postgresql":
         # psycopg 3 (the `postgres` extra), not SQLAlchemy's default psycopg2.
         chosen = parsed.set(drivername="postgresql+psycopg").render_as_string(hide_password=False)
-    elif parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+    elif (
+        parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:"
+    ):
         # Absolute, so that processes with another working directory (Tune trials) agree.
         chosen = parsed.set(database=str(Path(parsed.database).resolve())).render_as_string(
             hide_password=False

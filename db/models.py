@@ -197,21 +197,29 @@ class PoolEvent(Base):
     reason: Mapped[str] = mapped_column(Text)
 
 
-class SupportVector(Base):
-    """A support vector of feature k at alpha_t: demonstration j with a positive hinge."""
+class SupportSet(Base):
+    """The support vectors of one feature at alpha_t (ALGORITHM.md section 4), as parallel arrays.
 
-    __tablename__ = "support_vectors"
-    __table_args__ = (Index("ix_support_vectors_iteration", "iteration_id"),)
+    One row per (iteration, feature) rather than one per support vector: an iteration over a
+    pool of 100,000 trajectory demonstrations has hundreds of thousands of them. The view
+    `support_vectors` expands the arrays into one row per (iteration, feature, demonstration).
+    """
+
+    __tablename__ = "support_sets"
+    __table_args__ = (UniqueConstraint("iteration_id", "feature"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     iteration_id: Mapped[int] = mapped_column(ForeignKey("iterations.id", ondelete="CASCADE"))
     feature: Mapped[str] = mapped_column(String(100))
-    demonstration: Mapped[int]
-    """index j in the working set D, in member order (see PoolEvent.member_rank)"""
-    model_id: Mapped[int] = mapped_column(ForeignKey("models.id"))
-    seed_index: Mapped[int | None]
-    """the episode, in trajectories mode; NULL in models mode"""
-    hinge: Mapped[float]
+    count: Mapped[int]
+    demonstrations: Mapped[list[Any]]
+    """indices j in the working set D, in member order (see PoolEvent.member_rank)"""
+    model_ids: Mapped[list[Any]]
+    """the model each demonstration belongs to"""
+    seed_indices: Mapped[list[Any]]
+    """the episode of each demonstration in trajectories mode; null in models mode"""
+    hinges: Mapped[list[Any]]
+    """hinge values max(alpha_k d_jk + 1, 0), all positive"""
 
 
 class RunLock(Base):

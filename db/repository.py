@@ -13,10 +13,13 @@ from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import func, insert, select, update
+import numpy as np
+import orjson
+from numpy.typing import NDArray
+from sqlalchemy import Select, Text, cast, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, RunLock, SupportVector, utcnow
+from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, RunLock, SupportSet, utcnow
 
 
 class RunNotFoundError(LookupError):
@@ -72,21 +75,59 @@ def models_by_id(session: Session, model_ids: Iterable[int]) -> dict[int, Model]
 
 
 @dataclass(frozen=True)
-class EpisodeRow:
-    """The columns of an episode the features are computed from."""
+class EpisodeTable:
+    """Evaluation episodes as columns (the hot read of an update over a large pool: no ORM
+    objects, no object per row). Ordered by model, then by seed index."""
 
-    model_id: int
-    seed_index: int
-    length: int
-    horizon: int
-    outcome: str
-    env_return: float
-    costs: dict[str, float]
+    model_ids: NDArray[np.int64]
+    seed_index: NDArray[np.int64]
+    lengths: NDArray[np.int64]
+    horizons: NDArray[np.int64]
+    failed: NDArray[np.bool_]
+    returns: NDArray[np.float64]
+    costs: list[dict[str, float]]
+
+    def __len__(self) -> int:
+        return len(self.model_ids)
+
+    def select(self, rows: slice) -> EpisodeTable:
+        return EpisodeTable(
+            self.model_ids[rows],
+            self.seed_index[rows],
+            self.lengths[rows],
+            self.horizons[rows],
+            self.failed[rows],
+            self.returns[rows],
+            self.costs[rows],
+        )
+
+    def by_model(self) -> dict[int, EpisodeTable]:
+        """One table per model (the rows of a model are contiguous)."""
+        ids, starts = np.unique(self.model_ids, return_index=True)
+        ends = [*starts[1:], len(self)]
+        return {int(m): self.select(slice(a, b)) for m, a, b in zip(ids, starts, ends, strict=True)}
 
 
-def episodes_of(session: Session, model_ids: Sequence[int], env_id: str) -> list[EpisodeRow]:
-    """Evaluation episodes of `model_ids` on `env_id`, by model then by seed index (Core rows,
-    no ORM objects: this is the hot read of an update over a large pool)."""
+def _driver_rows(session: Session, query: Select) -> list[tuple[Any, ...]]:
+    """The rows of a Core select as the DBAPI's plain tuples: for a 100,000-row read, building
+    SQLAlchemy Row objects costs more than the query itself."""
+    connection = session.connection()
+    compiled = query.compile(
+        dialect=connection.dialect, compile_kwargs={"render_postcompile": True}
+    )
+    params: Any = compiled.params
+    if compiled.positiontup is not None:  # qmark / format paramstyles (SQLite)
+        params = tuple(compiled.params[name] for name in compiled.positiontup)
+    cursor = connection.connection.cursor()
+    try:
+        cursor.execute(str(compiled), params)
+        return list(cursor.fetchall())
+    finally:
+        cursor.close()
+
+
+def episodes_of(session: Session, model_ids: Sequence[int], env_id: str) -> EpisodeTable:
+    """Evaluation episodes of `model_ids` on `env_id`, by model then by seed index."""
     query = (
         select(
             Episode.model_id,
@@ -95,12 +136,23 @@ def episodes_of(session: Session, model_ids: Sequence[int], env_id: str) -> list
             Episode.horizon,
             Episode.outcome,
             Episode.env_return,
-            Episode.costs,
+            # the JSON as text (every driver returns it as a str), decoded below in one pass
+            cast(Episode.costs, Text),
         )
         .where(Episode.model_id.in_(list(model_ids)), Episode.env_id == env_id)
         .order_by(Episode.model_id, Episode.seed_index)
     )
-    return [EpisodeRow(*row) for row in session.execute(query)]
+    rows = _driver_rows(session, query)
+    columns = list(zip(*rows, strict=True)) if rows else [()] * 7
+    return EpisodeTable(
+        model_ids=np.array(columns[0], dtype=np.int64),
+        seed_index=np.array(columns[1], dtype=np.int64),
+        lengths=np.array(columns[2], dtype=np.int64),
+        horizons=np.array(columns[3], dtype=np.int64),
+        failed=np.array([outcome == "failure" for outcome in columns[4]], dtype=bool),
+        returns=np.array(columns[5], dtype=np.float64),
+        costs=[orjson.loads(text) for text in columns[6]],
+    )
 
 
 @dataclass(frozen=True)
@@ -152,8 +204,8 @@ def _bulk_insert(session: Session, table: Any, rows: list[dict[str, Any]]) -> No
         session.connection().execute(insert(table), rows)
 
 
-def add_support_vectors(session: Session, rows: list[dict[str, Any]]) -> None:
-    _bulk_insert(session, SupportVector.__table__, rows)
+def add_support_sets(session: Session, rows: list[dict[str, Any]]) -> None:
+    _bulk_insert(session, SupportSet.__table__, rows)
 
 
 def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:

@@ -1,4 +1,34 @@
-"""SQL views for users (docs/SQL.md). Plain SQL that SQLite and PostgreSQL both accept."""
+"""SQL views for users (docs/SQL.md). Plain SQL that SQLite and PostgreSQL both accept, except
+`support_vectors`, which unnests JSON arrays in each dialect's own way."""
+
+# One row per support vector, from the arrays of `support_sets`.
+SUPPORT_VECTORS = {
+    "sqlite": """
+        SELECT s.iteration_id, s.feature, CAST(d.value AS INTEGER) AS demonstration,
+               json_extract(s.model_ids, '$[' || d.key || ']') AS model_id,
+               json_extract(s.seed_indices, '$[' || d.key || ']') AS seed_index,
+               json_extract(s.hinges, '$[' || d.key || ']') AS hinge
+        FROM support_sets s, json_each(s.demonstrations) d
+    """,
+    "postgresql": """
+        SELECT s.iteration_id, s.feature, d.value::int AS demonstration,
+               (s.model_ids -> (d.ord::int - 1))::text::int AS model_id,
+               (s.seed_indices ->> (d.ord::int - 1))::int AS seed_index,
+               (s.hinges -> (d.ord::int - 1))::text::float8 AS hinge
+        FROM support_sets s,
+             json_array_elements_text(s.demonstrations) WITH ORDINALITY AS d(value, ord)
+    """,
+}
+
+
+def views_for(dialect: str) -> dict[str, str]:
+    """Every view's SQL for a dialect (`sqlite` or `postgresql`)."""
+    if dialect not in SUPPORT_VECTORS:
+        raise ValueError(
+            f"no views for the {dialect} dialect (minsub-orch supports SQLite and PostgreSQL)"
+        )
+    return {**VIEWS, "support_vectors": SUPPORT_VECTORS[dialect]}
+
 
 VIEWS: dict[str, str] = {
     # One row per (run, model) that was ever in the working set D: when it joined and left.

@@ -40,7 +40,7 @@ from minsub_core import (
 from orchestrator.artifacts import read_artifact, run_folder, write_artifact
 from orchestrator.config import ExperimentConfig, resolved_features
 from orchestrator.failpoints import failpoint
-from orchestrator.features import FeatureSpace, demonstration_matrix, group_by_model
+from orchestrator.features import FeatureSpace, demonstration_matrix
 from orchestrator.progress import IterationSummary, NullReporter, Reporter
 from orchestrator.seeding import derive_seed, eval_seeds
 from workers.envs import adapter_for
@@ -430,16 +430,16 @@ class Coordinator:
         stored episodes never change)."""
         missing = [m for m in model_ids if m not in self._features_cache]
         if missing:
-            rows = group_by_model(repo.episodes_of(session, missing, self.config.env_id))
-            for model_id, episodes in rows.items():
+            tables = repo.episodes_of(session, missing, self.config.env_id).by_model()
+            for model_id, episodes in tables.items():
                 self._features_cache[model_id] = self.space.normalised(episodes)
         return {m: self._features_cache[m] for m in model_ids}
 
     def _describe_model(self, session: Session, model: Model) -> None:
         """The model's mean features and mean env return, for the views and `pool`."""
-        rows = repo.episodes_of(session, [model.id], self.config.env_id)
-        model.features = self.space.as_dict(self.space.normalised(rows).mean(axis=0))
-        model.return_mean = float(np.mean([r.env_return for r in rows]))
+        episodes = repo.episodes_of(session, [model.id], self.config.env_id)
+        model.features = self.space.as_dict(self.space.normalised(episodes).mean(axis=0))
+        model.return_mean = float(episodes.returns.mean())
 
     def _matrix(
         self, session: Session, members: list[repo.Member]
@@ -469,8 +469,8 @@ class Coordinator:
             return
         members = [repo.Member(j.model_id, j.slot) for j in jobs if j.model_id is not None]
         ids = [m.model_id for m in members]
-        rows = group_by_model(repo.episodes_of(session, ids, self.config.env_id))
-        raw = {m: self.space.raw(rows[m]) for m in ids}
+        tables = repo.episodes_of(session, ids, self.config.env_id).by_model()
+        raw = {m: self.space.raw(tables[m]) for m in ids}
         raw_demos, _, _ = demonstration_matrix(raw, members, mode=self.config.demonstrations)
         scales = feature_scales(raw_demos)
         run.scales = [float(s) for s in scales]
@@ -610,22 +610,25 @@ class Coordinator:
         it.return_iqm = interquartile_mean(returns)
         it.chosen_return = chosen_model.return_mean
         it.n_candidates_done = len(done)
-        model_of_rank = {m.member_rank: m.model_id for m in members}
-        rows, cols = np.nonzero(update.support)
-        repo.add_support_vectors(
-            session,
-            [
+        model_of_rank = np.zeros(max(m.member_rank for m in members) + 1, dtype=np.int64)
+        for member in members:
+            model_of_rank[member.member_rank] = member.model_id
+        model_ids_of_rows = model_of_rank[owners]
+        sets = []
+        for k, feature in enumerate(names):
+            rows = np.flatnonzero(update.support[:, k])
+            sets.append(
                 {
                     "iteration_id": it.id,
-                    "feature": names[k],
-                    "demonstration": int(j),
-                    "model_id": model_of_rank[int(owners[j])],
-                    "seed_index": int(seed_index[j]) if seed_index[j] >= 0 else None,
-                    "hinge": float(update.hinges[j, k]),
+                    "feature": feature,
+                    "count": len(rows),
+                    "demonstrations": rows.tolist(),
+                    "model_ids": model_ids_of_rows[rows].tolist(),
+                    "seed_indices": [s if s >= 0 else None for s in seed_index[rows].tolist()],
+                    "hinges": update.hinges[rows, k].tolist(),
                 }
-                for j, k in zip(rows.tolist(), cols.tolist(), strict=True)
-            ],
-        )
+            )
+        repo.add_support_sets(session, sets)
         if self.config.augmentation:
             self._augment(session, t, members, chosen_model.id, update.w_next)
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from db.repository import EpisodeRow, Member
+from db.repository import EpisodeTable, Member
 from minsub_core import episode_features
 
 FloatArray = NDArray[np.float64]
@@ -25,35 +25,28 @@ class FeatureSpace:
     scales: tuple[float, ...] | None = None
     """s_k; None until the pool is evaluated (scaling is computed from `raw` costs)."""
 
-    def raw(self, rows: Sequence[EpisodeRow]) -> FloatArray:
+    def raw(self, episodes: EpisodeTable) -> FloatArray:
         """Length-fair costs of F, unscaled, `(E, K)`."""
-        costs = np.array([[row.costs[c] for c in self.components] for row in rows], dtype=float)
+        costs = np.array([[row[c] for c in self.components] for row in episodes.costs], dtype=float)
         padded = episode_features(
-            costs.reshape(len(rows), len(self.components)),
-            np.array([row.length for row in rows]),
-            np.array([row.outcome == "failure" for row in rows]),
-            np.array([row.horizon for row in rows]),
+            costs.reshape(len(episodes), len(self.components)),
+            episodes.lengths,
+            episodes.failed,
+            episodes.horizons,
             np.array([c in self.rate_components for c in self.components]),
             pad=self.pad,
         )
         columns = [self.components.index(f) for f in self.features]
         return padded[:, columns]
 
-    def normalised(self, rows: Sequence[EpisodeRow]) -> FloatArray:
+    def normalised(self, episodes: EpisodeTable) -> FloatArray:
         """f = c / s for every episode, `(E, K)`."""
         if self.scales is None:
             raise RuntimeError("feature scales are not known before the pool is evaluated")
-        return self.raw(rows) / np.asarray(self.scales)
+        return self.raw(episodes) / np.asarray(self.scales)
 
     def as_dict(self, vector: FloatArray) -> dict[str, float]:
         return {name: float(x) for name, x in zip(self.features, vector, strict=True)}
-
-
-def group_by_model(rows: Sequence[EpisodeRow]) -> dict[int, list[EpisodeRow]]:
-    grouped: dict[int, list[EpisodeRow]] = {}
-    for row in rows:
-        grouped.setdefault(row.model_id, []).append(row)
-    return grouped
 
 
 def demonstration_matrix(

@@ -27,8 +27,14 @@ def ray_cluster() -> Iterator[str]:
     port = free_port()
     temp = short_temp_dir()
     head = RayNode(
-        ["--head", f"--port={port}", "--num-cpus=2", "--node-ip-address=127.0.0.1",
-         "--include-dashboard=false", f"--temp-dir={temp}"],
+        [
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--node-ip-address=127.0.0.1",
+            "--include-dashboard=false",
+            f"--temp-dir={temp}",
+        ],
         ready_port=port,
     )
     try:

@@ -15,10 +15,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, text
 
 from db.engine import make_engine, session_scope
-from db.models import Iteration, Model, PoolEvent, Run, SupportVector
+from db.models import Iteration, Model, PoolEvent, Run
 from orchestrator.config import ExperimentConfig, build_config
 from orchestrator.dispatcher import TaskOutcome, execute_job
 
@@ -134,9 +134,14 @@ def final_state(url: str, run_id: int) -> dict[str, Any]:
             for it in its
         ]
         svs = sorted(
-            (sv.feature, sv.demonstration, models[sv.model_id], sv.hinge)
-            for sv in s.scalars(
-                select(SupportVector).join(Iteration).where(Iteration.run_id == run_id)
+            (feature, demonstration, models[model_id], hinge)
+            for feature, demonstration, model_id, hinge in s.execute(
+                text(
+                    "SELECT sv.feature, sv.demonstration, sv.model_id, sv.hinge "
+                    "FROM support_vectors sv JOIN iterations i ON i.id = sv.iteration_id "
+                    "WHERE i.run_id = :run"
+                ),
+                {"run": run_id},
             )
         )
         events = sorted(

@@ -15,7 +15,7 @@ from db.engine import is_sqlite, make_engine, make_readonly_engine, resolve_url,
 from db.models import Job, Run, RunLock, utcnow
 from db.repository import STALE_AFTER, RunLockedError, acquire_lock, heartbeat, release_lock
 from db.schema import SchemaError, check_schema, head_revision, upgrade
-from db.views import VIEWS
+from db.views import views_for
 
 
 def _postgres_url() -> str | None:
@@ -60,14 +60,15 @@ def test_upgrade_creates_every_table_and_view(url: str) -> None:
         "models",
         "episodes",
         "pool_events",
-        "support_vectors",
+        "support_sets",
         "run_locks",
     } <= set(inspector.get_table_names())
-    assert set(VIEWS) <= set(inspector.get_view_names())
+    views = views_for(engine.dialect.name)
+    assert set(views) <= set(inspector.get_view_names())
     assert check_schema(engine) == head_revision()
     upgrade(engine)  # idempotent
     with engine.connect() as conn:
-        for view in VIEWS:
+        for view in views:
             assert conn.execute(text(f"SELECT * FROM {view}")).fetchall() == []
 
 

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 
 from db.engine import make_engine, session_scope
-from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, SupportVector
+from db.models import Episode, Iteration, Job, Model, PoolEvent, Run, SupportSet
 from db.repository import RunLockedError, acquire_lock, pool_members, reference_members
 from db.schema import upgrade
 from minsub_core import minsub_update
@@ -86,7 +86,8 @@ def test_the_stored_update_is_the_pure_update_of_the_stored_inputs(
             update.alpha_next.tolist(), rel=1e-12
         )
         assert it.gamma == update.gamma
-        n_sv = s.scalar(select(func.count()).select_from(SupportVector))
+        n_sv = s.scalar(text("SELECT count(*) FROM support_vectors"))
+        assert n_sv == sum(s.scalars(select(SupportSet.count)))
         assert n_sv == int(update.support.sum())
 
 
@@ -120,8 +121,9 @@ def test_trajectories_mode_has_one_demonstration_per_episode(db_url: str, tmp_pa
     assert state == "done"
     engine = make_engine(db_url)
     with session_scope(engine) as s:
-        demos = {sv.demonstration for sv in s.scalars(select(SupportVector))}
-        seed_indices = {sv.seed_index for sv in s.scalars(select(SupportVector))}
+        rows = s.execute(text("SELECT demonstration, seed_index FROM support_vectors")).all()
+        demos = {demonstration for demonstration, _ in rows}
+        seed_indices = {seed_index for _, seed_index in rows}
     assert max(demos) < 3 * 3  # N = P x M
     assert seed_indices <= {0, 1, 2}
 
