@@ -29,6 +29,7 @@ from db import repository as repo
 from db.engine import session_scope
 from db.models import Iteration, Job, Model, Run, utcnow
 from minsub_core import (
+    IterationUpdate,
     MinSubParams,
     choose_learner,
     demonstrator_to_remove,
@@ -610,39 +611,13 @@ class Coordinator:
         it.return_iqm = interquartile_mean(returns)
         it.chosen_return = chosen_model.return_mean
         it.n_candidates_done = len(done)
-        model_of_rank = np.zeros(max(m.member_rank for m in members) + 1, dtype=np.int64)
-        for member in members:
-            model_of_rank[member.member_rank] = member.model_id
-        model_ids_of_rows = model_of_rank[owners]
-        sets = []
-        for k, feature in enumerate(names):
-            rows = np.flatnonzero(update.support[:, k])
-            sets.append(
-                {
-                    "iteration_id": it.id,
-                    "feature": feature,
-                    "count": len(rows),
-                    "demonstrations": rows.tolist(),
-                    "model_ids": model_ids_of_rows[rows].tolist(),
-                    "seed_indices": [s if s >= 0 else None for s in seed_index[rows].tolist()],
-                    "hinges": update.hinges[rows, k].tolist(),
-                }
-            )
-        repo.add_support_sets(session, sets)
+        self._write_support_sets(
+            session, it.id, update.support, update.hinges, members, owners, seed_index
+        )
         if self.config.augmentation:
             self._augment(session, t, members, chosen_model.id, update.w_next)
 
-        previous = repo.iteration_row(session, self.run_id, t - 1) if t > 0 else None
-        incumbent = None
-        if previous is not None and previous.best_iteration is not None:
-            best = repo.iteration_row(session, self.run_id, previous.best_iteration)
-            assert best is not None and best.gamma is not None and best.subdominance is not None
-            incumbent = (best.gamma, best.subdominance, best.index)
-        if is_better((update.gamma, update.J, t), incumbent):
-            it.best_iteration, it.best_model_id = t, chosen_model.id
-        else:
-            assert previous is not None
-            it.best_iteration, it.best_model_id = previous.best_iteration, previous.best_model_id
+        it.best_iteration, it.best_model_id = self._best_so_far(session, t, update, chosen_model.id)
         run.best_model_id = it.best_model_id
 
         self.reporter.iteration(
@@ -669,6 +644,53 @@ class Coordinator:
         self._schedule_iteration(
             session, t + 1, dict(it.weights_next), dict(it.alphas_next), parent
         )
+
+    def _write_support_sets(
+        self,
+        session: Session,
+        iteration_id: int,
+        support: np.ndarray,
+        hinges: np.ndarray,
+        members: list[repo.Member],
+        owners: np.ndarray,
+        seed_index: np.ndarray,
+    ) -> None:
+        """The support vectors at alpha_t, one row of arrays per feature (`support_sets`)."""
+        model_of_rank = np.zeros(max(m.member_rank for m in members) + 1, dtype=np.int64)
+        for member in members:
+            model_of_rank[member.member_rank] = member.model_id
+        model_ids_of_rows = model_of_rank[owners]
+        sets = []
+        for k, feature in enumerate(self.space.features):
+            rows = np.flatnonzero(support[:, k])
+            sets.append(
+                {
+                    "iteration_id": iteration_id,
+                    "feature": feature,
+                    "count": len(rows),
+                    "demonstrations": rows.tolist(),
+                    "model_ids": model_ids_of_rows[rows].tolist(),
+                    "seed_indices": [s if s >= 0 else None for s in seed_index[rows].tolist()],
+                    "hinges": hinges[rows, k].tolist(),
+                }
+            )
+        repo.add_support_sets(session, sets)
+
+    def _best_so_far(
+        self, session: Session, t: int, update: IterationUpdate, chosen_model_id: int
+    ) -> tuple[int | None, int | None]:
+        """(iteration, model) of the best learner so far: highest gamma against R, then lowest
+        J, then the earliest iteration (ALGORITHM.md section 5)."""
+        previous = repo.iteration_row(session, self.run_id, t - 1) if t > 0 else None
+        incumbent = None
+        if previous is not None and previous.best_iteration is not None:
+            best = repo.iteration_row(session, self.run_id, previous.best_iteration)
+            assert best is not None and best.gamma is not None and best.subdominance is not None
+            incumbent = (best.gamma, best.subdominance, best.index)
+        if is_better((update.gamma, update.J, t), incumbent):
+            return t, chosen_model_id
+        assert previous is not None
+        return previous.best_iteration, previous.best_model_id
 
     def _should_stop(self, session: Session, t: int, gamma: float) -> bool:
         if t + 1 >= self.config.iterations:
