@@ -25,7 +25,13 @@ from cli.console import console, errors, fmt, per_feature_table
 from db.engine import make_engine, make_readonly_engine, resolve_url, session_scope
 from db.repository import RunLockedError, RunNotFoundError
 from db.schema import SchemaError, check_schema, upgrade
-from orchestrator.config import ConfigError, ExperimentConfig, build_config, config_to_toml
+from orchestrator.config import (
+    DEFAULT_PRESET,
+    ConfigError,
+    ExperimentConfig,
+    build_config,
+    config_to_toml,
+)
 
 app = typer.Typer(
     help="MinSub IOC on Ray: superhuman RL from novice demonstrations, state in SQL.",
@@ -122,6 +128,17 @@ def parse_sets(values: list[str]) -> dict[str, Any]:
             node = node.setdefault(part, {})
         node[leaf] = value
     return result
+
+
+def base_preset(preset: str | None, config: Path | None) -> str:
+    """The preset a config builds on: the flag, else the file's `preset`, else the default."""
+    if preset:
+        return preset
+    if config is not None and config.is_file():
+        named = tomllib.loads(config.read_text()).get("preset")
+        if isinstance(named, str):
+            return named
+    return DEFAULT_PRESET
 
 
 def load_config(preset: str | None, config: Path | None, sets: list[str]) -> ExperimentConfig:
@@ -520,7 +537,8 @@ def config_show(
 ) -> None:
     """Print the effective config (preset, then file, then --set) as TOML."""
     with user_errors():
-        typer.echo(config_to_toml(load_config(preset, config, set_ or [])))
+        experiment = load_config(preset, config, set_ or [])
+        typer.echo(config_to_toml(experiment, preset=base_preset(preset, config)))
 
 
 @config_app.command("validate")

@@ -181,8 +181,13 @@ def build_config(
     file: Path | None = None,
     overrides: dict[str, Any] | None = None,
 ) -> ExperimentConfig:
-    """Preset, then file, then overrides; validated against the model and the environment."""
-    data = preset_dict(preset or DEFAULT_PRESET)
+    """Preset, then file, then overrides; validated against the model and the environment.
+
+    A file may name the preset it builds on (`preset = "smoke"`, as `config show` writes it);
+    `preset` here must then agree with it or be None. Tables (`[minsub]`, `[pool]`,
+    `hyperparams`, ...) merge key by key; lists and scalars are replaced.
+    """
+    from_file: dict[str, Any] = {}
     if file is not None:
         if not file.is_file():
             raise ConfigError(f"config file {str(file)!r} does not exist")
@@ -190,8 +195,14 @@ def build_config(
             from_file = tomllib.loads(file.read_text())
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {str(file)!r} is not valid TOML: {exc}") from exc
-        # A file that names its own pool replaces the preset's rather than merging novice lists.
-        data = deep_merge(data, from_file)
+        based_on = from_file.pop("preset", None)
+        if based_on is not None and preset is not None and based_on != preset:
+            raise ConfigError(
+                f"config file {str(file)!r} builds on preset {based_on!r}, not {preset!r}: "
+                "leave out --preset or change the file's `preset`"
+            )
+        preset = preset or based_on
+    data = deep_merge(preset_dict(preset or DEFAULT_PRESET), from_file)
     data = deep_merge(data, overrides or {})
     try:
         config = ExperimentConfig.model_validate(data)
@@ -235,6 +246,9 @@ def resolved_features(config: ExperimentConfig) -> list[str]:
     return list(config.features or adapter_for(config.env_id).default_features)
 
 
-def config_to_toml(config: ExperimentConfig) -> str:
-    """The effective config as TOML (`config show`); `build_config(file=...)` reads it back."""
-    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
+def config_to_toml(config: ExperimentConfig, *, preset: str) -> str:
+    """The effective config as TOML (`config show`), naming the preset it builds on, so that
+    `build_config(file=...)` reads back exactly this config."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+    return tomli_w.dumps({"preset": preset, **config.model_dump(mode="json", exclude_none=True)})

@@ -206,7 +206,7 @@ def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
     exe = shutil.which("minsub-orch")
     assert exe, "the console script is installed"
     config = tmp_path / "tiny.toml"
-    config.write_text(config_to_toml(tiny_config(iterations=2)))
+    config.write_text(config_to_toml(tiny_config(iterations=2), preset="smoke"))
     done = subprocess.run(
         [exe, "launch", "--preset", "smoke", "--config", str(config), "--workers", "2"],
         cwd=tmp_path,

@@ -82,7 +82,7 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     assert drive_inline(reference_url, config, tmp_path / "ref") == (1, "done")
 
     config_file = tmp_path / "tiny.toml"
-    config_file.write_text(config_to_toml(config))
+    config_file.write_text(config_to_toml(config, preset="smoke"))
     db = tmp_path / "minsub.db"
     launch = subprocess.Popen(
         [

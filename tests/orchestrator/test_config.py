@@ -14,8 +14,19 @@ from orchestrator.seeding import derive_seed, eval_seeds
 def test_every_preset_validates_and_round_trips_through_toml(preset: str, tmp_path: Path) -> None:
     config = build_config(preset=preset)
     path = tmp_path / "c.toml"
-    path.write_text(config_to_toml(config))
+    path.write_text(config_to_toml(config, preset=preset))
+    assert build_config(file=path) == config  # the file names its preset
     assert build_config(preset=preset, file=path) == config
+
+
+def test_a_file_builds_on_the_preset_it_names(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('preset = "smoke"\niterations = 2\n')
+    config = build_config(file=path)
+    assert config.env_id == "minsub/CursorPointing-v0" and config.iterations == 2
+    assert config.hyperparams == {}  # nothing of the default preset's PPO settings leaks in
+    with pytest.raises(ConfigError, match="builds on preset 'smoke', not 'quick'"):
+        build_config(preset="quick", file=path)
 
 
 def test_quick_is_the_default_preset_on_bipedal_walker() -> None:

@@ -45,7 +45,7 @@ def minsub(
 @pytest.fixture(scope="module")
 def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("config") / "tiny.toml"
-    path.write_text(config_to_toml(tiny_config(iterations=2)))
+    path.write_text(config_to_toml(tiny_config(iterations=2), preset="smoke"))
     return path
 
 
@@ -128,13 +128,12 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
         stderr=subprocess.PIPE,
         text=True,
     )
+    # Interrupt while the novices train: early, so the run cannot finish first.
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        time.sleep(0.5)
-        if Path(url.removeprefix("sqlite:///")).exists():
-            states = {s for s, _ in job_snapshot(url).values()} if _has_jobs(url) else set()
-            if "running" in states:
-                break
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+        if _has_jobs(url) and "running" in {s for s, _ in job_snapshot(url).values()}:
+            break
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -152,6 +151,8 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
 
 
 def _has_jobs(url: str) -> bool:
+    if not Path(url.removeprefix("sqlite:///")).exists():
+        return False
     try:
         with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
             return bool(conn.execute("SELECT count(*) FROM jobs").fetchone()[0])
