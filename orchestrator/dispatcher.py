@@ -121,8 +121,12 @@ class RayDispatcher:
         self._shared: dict[int, ray.ObjectRef] = {}
 
     def share(self, model_id: int, data: bytes) -> ray.ObjectRef:
-        """`ray.put` a parent model once for all the candidates that start from it."""
+        """`ray.put` a parent model once for all the candidates that start from it.
+
+        An iteration's candidates share one parent, so a new parent means the previous one is no
+        longer needed: dropping its reference lets Ray free it from the object store."""
         if model_id not in self._shared:
+            self._shared.clear()
             self._shared[model_id] = ray.put(data)
         return self._shared[model_id]
 
@@ -170,6 +174,3 @@ class RayDispatcher:
             ray.cancel(ref, force=True)
         self._refs.clear()
         return keys
-
-    def release_shared(self) -> None:
-        self._shared.clear()
