@@ -12,7 +12,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -122,39 +121,23 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
 ) -> None:
     url = f"sqlite:///{tmp_path / 'minsub.db'}"
     common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
-    proc = subprocess.Popen(
-        [*CLI, "launch", "--config", str(config_file), *common],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    # SIGINT (what Ctrl-C sends) right after the first candidate is stored, while the second one
+    # is still training: the same moment on every machine, however fast.
+    interrupted = minsub(
+        ["launch", "--config", str(config_file), *common],
+        env={"MINSUB_FAILPOINT": "candidate_job_stored:1:INT"},
     )
-    # Interrupt while the novices train: early, so the run cannot finish first.
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-        if _has_jobs(url) and "running" in {s for s, _ in job_snapshot(url).values()}:
-            break
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    assert "minsub-orch resume 1" in err
-    snapshot = job_snapshot(url)
-    assert "running" not in {s for s, _ in snapshot.values()}
+    assert interrupted.returncode == 130, interrupted.stdout + interrupted.stderr
+    assert "minsub-orch resume 1" in interrupted.stderr
     with session_scope(make_engine(url)) as s:
         from db.models import Run
 
         run = s.get(Run, 1)
         assert run is not None and run.state == "interrupted"
+        jobs = list(s.scalars(select(Job)))
+        assert "running" not in {j.state for j in jobs}
+        assert any(j.state == "pending" and "interrupted" in (j.error or "") for j in jobs)
+    assert integrity(url) == "ok"
     resumed = minsub(["resume", "1", *common])
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert final_state(url, 1) == reference
-
-
-def _has_jobs(url: str) -> bool:
-    if not Path(url.removeprefix("sqlite:///")).exists():
-        return False
-    try:
-        with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
-            return bool(conn.execute("SELECT count(*) FROM jobs").fetchone()[0])
-    except sqlite3.OperationalError:
-        return False
