@@ -17,6 +17,7 @@ from typing import Any
 from urllib.parse import urlparse
 
 import ray
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from workers.training import JobResult, JobSpec, run_job
 
@@ -116,7 +117,10 @@ class RayDispatcher:
             else:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job)
-        self._board: Any = ray.remote(num_cpus=0)(ProgressBoard).remote()
+        # The board lives on the coordinator's node, so that losing a worker node keeps it.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
+        board = ray.remote(num_cpus=0)(ProgressBoard).options(scheduling_strategy=here)
+        self._board: Any = board.remote()
         self._refs: dict[ray.ObjectRef, int] = {}
         self._shared: dict[int, ray.ObjectRef] = {}
 
@@ -165,7 +169,14 @@ class RayDispatcher:
         return outcomes
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
-        snapshot: dict[int, tuple[int, int, float]] = ray.get(self._board.snapshot.remote())
+        """Timesteps of the running tasks; empty while the board is unreachable (progress bars
+        are a convenience: losing them must never stop a run)."""
+        try:
+            snapshot: dict[int, tuple[int, int, float]] = ray.get(
+                self._board.snapshot.remote(), timeout=5
+            )
+        except (ray.exceptions.RayError, TimeoutError):
+            return {}
         return snapshot
 
     def cancel_all(self) -> Sequence[int]:

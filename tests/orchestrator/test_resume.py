@@ -33,6 +33,9 @@ def minsub(
 ) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [*CLI, *args],
+        # Ctrl-C must reach the coordinator even when the tests run in a background job, whose
+        # children inherit an ignored SIGINT.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         capture_output=True,
         text=True,
         env=os.environ | (env or {}),
