@@ -233,11 +233,12 @@ class Coordinator:
 
     def drive(self) -> str:
         """Run to the end; returns the final run state (`done` or `failed`)."""
-        self._open_log()
         with session_scope(self.engine) as session:
             repo.acquire_lock(session, self.run_id, self.owner)
-            self._prepare(session)
+        self._open_log()
         try:
+            with session_scope(self.engine) as session:
+                self._prepare(session)
             while (stage := self._next_stage()) is not None:
                 if stage.job_ids:
                     self._run_jobs(stage)
