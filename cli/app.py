@@ -326,13 +326,14 @@ def pool(
     db: DbOption = None,
 ) -> None:
     """The working pool (demonstrations D) as it stood after iteration T."""
-    from orchestrator.reports import pool_at, run_status
+    from db.repository import get_run
+    from orchestrator.reports import pool_at
 
     with user_errors():
         engine = existing_engine(db)
         with session_scope(engine) as session:
             members = pool_at(session, run_id, iteration)
-            features = run_status(session, run_id)["features"]
+            features = list(get_run(session, run_id).features)
     rows = [
         {
             "rank": m["rank"],

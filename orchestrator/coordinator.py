@@ -301,11 +301,12 @@ class Coordinator:
                 job_id = queue.popleft()
                 labels[job_id] = self._submit(job_id)
             for outcome in self.dispatcher.wait(self.poll_interval):
-                if self._store_outcome(outcome):
+                state = self._store_outcome(outcome)
+                if state == "done":
                     self.reporter.job_finished(outcome.key, labels[outcome.key], ok=True)
                     failpoint(f"{stage.kind}_job_stored")
                 else:
-                    retry = self._job_state(outcome.key) == "pending"
+                    retry = state == "pending"
                     self.reporter.job_finished(
                         outcome.key,
                         labels[outcome.key],
@@ -324,12 +325,6 @@ class Coordinator:
             with session_scope(self.engine) as session:
                 repo.heartbeat(session, self.run_id, self.owner)
             self._last_heartbeat = time.monotonic()
-
-    def _job_state(self, job_id: int) -> str:
-        with session_scope(self.engine) as session:
-            job = session.get(Job, job_id)
-            assert job is not None
-            return job.state
 
     def _interrupt(self) -> None:
         """Ctrl-C: stop the tasks, leave every unfinished job pending for `resume`."""
@@ -384,8 +379,9 @@ class Coordinator:
             )
             return label
 
-    def _store_outcome(self, outcome: Any) -> bool:
-        """Store one task's outcome in one transaction; True if the job is done."""
+    def _store_outcome(self, outcome: Any) -> str:
+        """Store one task's outcome in one transaction; returns the job's new state (`done`,
+        `pending` for a retry, or `failed`)."""
         result: JobResult | None = outcome.result
         path = None
         if result is not None:
@@ -399,7 +395,7 @@ class Coordinator:
                 job.error, job.traceback = outcome.error, outcome.traceback
                 job.state = "pending" if job.attempts < self.config.max_attempts else "failed"
                 log.warning("job %s attempt %s failed: %s", job.id, job.attempts, outcome.error)
-                return False
+                return job.state
             assert path is not None
             spec = job.spec
             model = Model(
@@ -423,7 +419,7 @@ class Coordinator:
             job.state, job.model_id = "done", model.id
             job.train_seconds, job.eval_seconds = result.train_seconds, result.eval_seconds
             job.error = job.traceback = None
-            return True
+            return job.state
 
     # Features ------------------------------------------------------------------------------------
 
