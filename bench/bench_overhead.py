@@ -5,6 +5,8 @@ update's commit, to its own update's commit) divided by (sum of its tasks' in-wo
 / workers). 1.0 means the coordinator, Ray and the database cost nothing on top of the trainings
 themselves. The task time is what the worker measured (train + evaluate); everything else
 (scheduling, shipping the parent model and the result, storing it, the update) is overhead.
+Iterations whose candidates were all reused from earlier runs (`reuse_trainings`) trained
+nothing and are left out; in the others a reused job counts as 0 s of task time.
 
     python bench/bench_overhead.py --db minsub.db --run 1 --workers 2
 """
@@ -43,8 +45,12 @@ def main() -> None:
                     Job.kind == "candidate",
                     Job.iteration == index,
                     Job.state == "done",
+                    Job.reused_job_id.is_(None),
                 )
             ).all()
+            if not tasks:
+                print(f"| {index} | reused | | |")
+                continue
             busy = sum(t + e for t, e in tasks)
             wall = (updated - created).total_seconds()
             ratio = wall / (busy / args.workers)

@@ -279,7 +279,12 @@ def status(
     )
     if data["message"]:
         console.print(f"[red]{data['message']}[/]")
-    console.print("jobs: " + ", ".join(f"{k} {v}" for k, v in sorted(data["jobs"].items())))
+    reused = (
+        f" ({data['reused_jobs']} reused from earlier trainings)" if data["reused_jobs"] else ""
+    )
+    console.print(
+        "jobs: " + ", ".join(f"{k} {v}" for k, v in sorted(data["jobs"].items())) + reused
+    )
     rows = []
     for it in data["iterations"]:
         row = {

@@ -129,6 +129,13 @@ class Job(Base):
     traceback: Mapped[str | None] = mapped_column(Text)
     model_id: Mapped[int | None]
     """the model this job produced (models.job_id points back, with a foreign key)"""
+    training_key: Mapped[str | None] = mapped_column(String(64), index=True)
+    """sha256 of what the training is: its spec with the parent named by artifact hash (see
+    `orchestrator.coordinator.training_key`); equal keys in any run of the database are one
+    training"""
+    reused_job_id: Mapped[int | None]
+    """the done job (of this or another run) whose model and episodes this job took instead of
+    training again (`reuse_trainings`); null for a job that trained"""
 
 
 class Model(Base):

@@ -58,6 +58,34 @@ def job_state_counts(session: Session, run_id: int) -> dict[str, int]:
     return {state: count for state, count in rows}
 
 
+def reused_job_count(session: Session, run_id: int) -> int:
+    """How many of the run's jobs took an earlier training instead of training."""
+    query = select(func.count()).where(Job.run_id == run_id, Job.reused_job_id.is_not(None))
+    return int(session.scalar(query) or 0)
+
+
+def finished_training(session: Session, training_key: str, *, other_than: int) -> Model | None:
+    """The model of the first done job (of any run) with this training key, other than job
+    `other_than`; None when the training was never done here."""
+    query = (
+        select(Model)
+        .join(Job, Job.model_id == Model.id)
+        .where(Job.training_key == training_key, Job.state == "done", Job.id != other_than)
+        .order_by(Job.id)
+        .limit(1)
+    )
+    return session.scalar(query)
+
+
+def episode_copies(session: Session, model_id: int, new_model_id: int) -> list[dict[str, Any]]:
+    """Rows of `model_id`'s episodes, as `add_episodes` takes them, for `new_model_id`."""
+    columns = [c for c in Episode.__table__.columns if c.name not in ("id", "model_id")]
+    rows = session.execute(
+        select(*columns).where(Episode.model_id == model_id).order_by(Episode.id)
+    )
+    return [{"model_id": new_model_id, **row._asdict()} for row in rows]
+
+
 def iteration_row(session: Session, run_id: int, index: int) -> Iteration | None:
     return session.scalar(
         select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index)
@@ -104,7 +132,7 @@ class EpisodeTable:
     def by_model(self) -> dict[int, EpisodeTable]:
         """One table per model (the rows of a model are contiguous)."""
         ids, starts = np.unique(self.model_ids, return_index=True)
-        ends = [*starts[1:], len(self)]
+        ends = [*starts[1:], len(self)] if len(self) else []
         return {int(m): self.select(slice(a, b)) for m, a, b in zip(ids, starts, ends, strict=True)}
 
 

@@ -60,12 +60,12 @@ def check_schema(engine: Engine, *, allow_empty: bool = True) -> str | None:
     return revision
 
 
-def upgrade(engine: Engine) -> None:
-    """Bring the database to the head revision (creating it when empty)."""
+def upgrade(engine: Engine, *, revision: str = "head") -> None:
+    """Bring the database to `revision`, by default the head (creating it when empty)."""
     check_schema(engine)
     if current_revision(engine) is None and inspect(engine).get_table_names():
         raise SchemaError("the database has tables but no minsub-orch schema version")
     config = _alembic_config()
     with engine.begin() as conn:
         config.attributes["connection"] = conn
-        command.upgrade(config, "head")
+        command.upgrade(config, revision)

@@ -128,6 +128,11 @@ class ExperimentConfig(_Strict):
     checkpoint_every: int = Field(default=0, ge=0)
     """Mid-training checkpoints every so many timesteps (0: off); a resubmitted job continues from
     its last one, at the price of bit-for-bit resume."""
+    reuse_trainings: bool = True
+    """A job whose training was already done in this database (same env, algorithm, weights,
+    seed, budget, hyperparameters, parent model bytes and evaluation seeds; in any run) takes
+    that model and its episodes instead of training again: trainings are deterministic given
+    those. The job row names the job it reused. Off: every job trains."""
     minsub: MinSubConfig = Field(default_factory=MinSubConfig)
     """The MinSub constants."""
     pool: PoolConfig = Field(

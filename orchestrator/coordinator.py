@@ -12,6 +12,8 @@ Only this module (through `db.repository`) writes the database.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import math
 import time
@@ -110,6 +112,15 @@ def job_spec_dict(
     }
 
 
+def training_key(spec: dict[str, Any], parent_hash: str | None) -> str:
+    """sha256 of what a job's training and evaluation yield: its stored spec, with the parent
+    named by artifact hash instead of this database's row id. Checkpointing changes where a
+    training saves, not what it is, so `checkpoint_every` is left out."""
+    what = {k: v for k, v in spec.items() if k not in ("parent_model_id", "checkpoint_every")}
+    what["parent_hash"] = parent_hash
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
 def episode_rows(
     model_id: int, episodes: Sequence[EpisodeRecord], seeds: Sequence[int]
 ) -> list[dict[str, Any]]:
@@ -168,9 +179,21 @@ def create_run(engine: Engine, config: ExperimentConfig) -> int:
                 parent_model_id=None,
             )
             session.add(
-                Job(run_id=run.id, kind=POOL, iteration=-1, slot=slot, seed=seed, spec=spec)
+                Job(
+                    run_id=run.id,
+                    kind=POOL,
+                    iteration=-1,
+                    slot=slot,
+                    seed=seed,
+                    spec=spec,
+                    training_key=training_key(spec, None),
+                )
             )
         return run.id
+
+
+def _label(job: Job) -> str:
+    return f"novice {job.slot}" if job.kind == POOL else f"t={job.iteration} seed #{job.slot}"
 
 
 # Driving a run -----------------------------------------------------------------------------------
@@ -299,6 +322,10 @@ class Coordinator:
         while queue or self.dispatcher.in_flight:
             while queue and self.dispatcher.in_flight < self.dispatcher.workers:
                 job_id = queue.popleft()
+                if self.config.reuse_trainings and (label := self._reuse(job_id)) is not None:
+                    self.reporter.job_finished(job_id, f"{label} (reused)", ok=True)
+                    failpoint(f"{stage.kind}_job_stored")
+                    continue
                 labels[job_id] = self._submit(job_id)
             for outcome in self.dispatcher.wait(self.poll_interval):
                 state = self._store_outcome(outcome)
@@ -374,10 +401,33 @@ class Coordinator:
             task_id = self.dispatcher.submit(job.id, job_spec, parent_ref)
             job.state, job.attempts = "running", job.attempts + 1
             job.started_at, job.ray_task_id = utcnow(), task_id
-            label = (
-                f"novice {job.slot}" if job.kind == POOL else f"t={job.iteration} seed #{job.slot}"
+            return _label(job)
+
+    def _reuse(self, job_id: int) -> str | None:
+        """Store the model and episodes of the same training done before, in this or another run,
+        as this job's (one transaction); returns the job's label, or None (it must train) when
+        there is none or its artifact is gone."""
+        with session_scope(self.engine) as session:
+            job = session.get(Job, job_id)
+            assert job is not None
+            if job.training_key is None:  # a job written before schema 0002
+                return None
+            done = repo.finished_training(session, job.training_key, other_than=job.id)
+            if done is None or not Path(done.artifact_path).is_file():
+                return None
+            data = read_artifact(Path(done.artifact_path), done.artifact_hash)
+            path = write_artifact(self.storage, data, done.artifact_hash)
+            model = self._add_model(
+                session, job, timesteps=done.timesteps, digest=done.artifact_hash, path=path
             )
-            return label
+            repo.add_episodes(session, repo.episode_copies(session, done.id, model.id))
+            self._settle(session, job, model)
+            assert done.job_id is not None
+            job.reused_job_id = done.job_id
+            job.started_at = job.finished_at = utcnow()
+            job.train_seconds = job.eval_seconds = 0.0
+            log.info("job %s reused the training of job %s", job.id, done.job_id)
+            return _label(job)
 
     def _store_outcome(self, outcome: Any) -> str:
         """Store one task's outcome in one transaction; returns the job's new state (`done`,
@@ -397,29 +447,42 @@ class Coordinator:
                 log.warning("job %s attempt %s failed: %s", job.id, job.attempts, outcome.error)
                 return job.state
             assert path is not None
-            spec = job.spec
-            model = Model(
-                run_id=self.run_id,
-                job_id=job.id,
-                origin=job.kind,
-                parent_id=spec["parent_model_id"],
-                algo=spec["algo"],
-                env_id=spec["env_id"],
-                weights=spec["weights"],
-                seed=job.seed,
-                timesteps=result.timesteps,
-                artifact_hash=result.model_hash,
-                artifact_path=str(path),
+            model = self._add_model(
+                session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
             )
-            session.add(model)
-            session.flush()
-            repo.add_episodes(session, episode_rows(model.id, result.episodes, spec["eval_seeds"]))
-            if self.space.scales is not None:
-                self._describe_model(session, model)
-            job.state, job.model_id = "done", model.id
+            rows = episode_rows(model.id, result.episodes, job.spec["eval_seeds"])
+            repo.add_episodes(session, rows)
+            self._settle(session, job, model)
             job.train_seconds, job.eval_seconds = result.train_seconds, result.eval_seconds
-            job.error = job.traceback = None
             return job.state
+
+    def _add_model(
+        self, session: Session, job: Job, *, timesteps: int, digest: str, path: Path
+    ) -> Model:
+        spec = job.spec
+        model = Model(
+            run_id=self.run_id,
+            job_id=job.id,
+            origin=job.kind,
+            parent_id=spec["parent_model_id"],
+            algo=spec["algo"],
+            env_id=spec["env_id"],
+            weights=spec["weights"],
+            seed=job.seed,
+            timesteps=timesteps,
+            artifact_hash=digest,
+            artifact_path=str(path),
+        )
+        session.add(model)
+        session.flush()
+        return model
+
+    def _settle(self, session: Session, job: Job, model: Model) -> None:
+        """The job is done with `model`, whose episodes are stored."""
+        if self.space.scales is not None:
+            self._describe_model(session, model)
+        job.state, job.model_id = "done", model.id
+        job.error = job.traceback = None
 
     # Features ------------------------------------------------------------------------------------
 
@@ -524,6 +587,11 @@ class Coordinator:
                 parent_model_id=parent,
             )
         )
+        parent_hash = None
+        if parent is not None:
+            parent_model = session.get(Model, parent)
+            assert parent_model is not None
+            parent_hash = parent_model.artifact_hash
         for slot in range(self.config.candidates):
             seed = derive_seed(self.config.seed, "candidate", t, slot)
             spec = job_spec_dict(
@@ -535,7 +603,13 @@ class Coordinator:
             )
             session.add(
                 Job(
-                    run_id=self.run_id, kind=CANDIDATE, iteration=t, slot=slot, seed=seed, spec=spec
+                    run_id=self.run_id,
+                    kind=CANDIDATE,
+                    iteration=t,
+                    slot=slot,
+                    seed=seed,
+                    spec=spec,
+                    training_key=training_key(spec, parent_hash),
                 )
             )
 

@@ -20,6 +20,8 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> str:
     folder = tmp_path_factory.mktemp("sqldoc")
     url = f"sqlite:///{folder / 'minsub.db'}"
     assert drive_inline(url, tiny_config(iterations=2), folder) == (1, "done")
+    # A shorter second run of the same config reuses the first one's trainings.
+    assert drive_inline(url, tiny_config(iterations=1), folder) == (2, "done")
     return url
 
 

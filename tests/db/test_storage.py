@@ -72,6 +72,31 @@ def test_upgrade_creates_every_table_and_view(url: str) -> None:
             assert conn.execute(text(f"SELECT * FROM {view}")).fetchall() == []
 
 
+def test_a_database_of_the_first_schema_upgrades_and_keeps_its_rows(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine, revision="0001")
+    assert check_schema(engine) == "0001"
+    run_id = _run(url)
+    with engine.begin() as conn:  # the ORM knows only the head schema: write as 0001 did
+        conn.execute(
+            text(
+                "INSERT INTO jobs (run_id, kind, iteration, slot, seed, spec, state, attempts,"
+                " created_at) VALUES (:run, 'candidate', 0, 0, 7, '{}', 'done', 1, :now)"
+            ),
+            {"run": run_id, "now": utcnow()},
+        )
+    upgrade(engine)
+    assert check_schema(engine) == head_revision()
+    with session_scope(engine) as s:
+        job = s.scalars(select(Job)).one()
+        assert (job.seed, job.state, job.attempts) == (7, "done", 1)
+        # Older jobs have no training key, so they are never taken for a reused training.
+        assert job.training_key is None and job.reused_job_id is None
+    with engine.connect() as conn:
+        for view in views_for(engine.dialect.name):
+            conn.execute(text(f"SELECT * FROM {view}")).fetchall()
+
+
 def test_a_database_of_a_newer_schema_is_refused(url: str) -> None:
     engine = make_engine(url)
     upgrade(engine)

@@ -1,0 +1,92 @@
+"""Reusing finished trainings across runs of one database (`reuse_trainings`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+from sqlalchemy import select
+
+from db.engine import make_engine, session_scope
+from db.models import Job, Model
+from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config
+
+
+class JobRow(NamedTuple):
+    id: int
+    state: str
+    attempts: int
+    training_key: str | None
+    reused_job_id: int | None
+
+
+def jobs_of(url: str, run_id: int) -> dict[tuple[str, int, int], JobRow]:
+    with session_scope(make_engine(url)) as s:
+        jobs = s.scalars(select(Job).where(Job.run_id == run_id))
+        return {
+            (j.kind, j.iteration, j.slot): JobRow(
+                j.id, j.state, j.attempts, j.training_key, j.reused_job_id
+            )
+            for j in jobs
+        }
+
+
+def test_the_same_config_again_trains_nothing_and_decides_the_same(
+    db_url: str, tmp_path: Path
+) -> None:
+    config = tiny_config(iterations=2)
+    first, _ = drive_inline(db_url, config, tmp_path / "storage")
+    again = InlineDispatcher()
+    second, state = drive_inline(db_url, config, tmp_path / "other-storage", again)
+    assert state == "done"
+    assert again.executions == []
+    assert final_state(db_url, second) == final_state(db_url, first)
+    trained, reused = jobs_of(db_url, first), jobs_of(db_url, second)
+    assert trained.keys() == reused.keys()
+    for key, job in reused.items():
+        assert job.state == "done" and job.attempts == 0, key
+        assert (
+            job.reused_job_id == trained[key].id and job.training_key == trained[key].training_key
+        )
+    with session_scope(make_engine(db_url)) as s:
+        models = list(s.scalars(select(Model).where(Model.run_id == second)))
+        # The reused models live in the second run's own storage, so it stands alone.
+        assert all(Path(m.artifact_path).is_relative_to(tmp_path / "other-storage") for m in models)
+        assert all(len(m.episodes) == config.eval_episodes for m in models)
+
+
+def test_a_run_that_differs_later_reuses_only_the_trainings_it_shares(
+    db_url: str, tmp_path: Path
+) -> None:
+    drive_inline(db_url, tiny_config(iterations=3), tmp_path / "storage")
+    # Without augmentation the pool, iteration 0's update and so iteration 1's candidates are the
+    # same; iteration 2's differ (its update saw another working set).
+    dispatcher = InlineDispatcher()
+    second, state = drive_inline(
+        db_url, tiny_config(iterations=3, augmentation=False), tmp_path / "storage", dispatcher
+    )
+    assert state == "done"
+    jobs = jobs_of(db_url, second)
+    reused = {key for key, job in jobs.items() if job.reused_job_id is not None}
+    assert reused == {key for key in jobs if key[1] < 2}
+    assert sorted(dispatcher.executions) == sorted(j.id for k, j in jobs.items() if k[1] == 2)
+
+
+def test_reuse_off_or_a_lost_artifact_trains_again(db_url: str, tmp_path: Path) -> None:
+    config = tiny_config(iterations=1)
+    first, _ = drive_inline(db_url, config, tmp_path / "storage")
+    off = InlineDispatcher()
+    second, _ = drive_inline(
+        db_url, config.model_copy(update={"reuse_trainings": False}), tmp_path / "storage", off
+    )
+    assert len(off.executions) == len(jobs_of(db_url, second))
+    assert all(j.reused_job_id is None for j in jobs_of(db_url, second).values())
+    # Both earlier runs' artifacts gone (same storage folder per run id, removed here): train.
+    for folder in (tmp_path / "storage").iterdir():
+        for artifact in (folder / "models").iterdir():
+            artifact.unlink()
+    lost = InlineDispatcher()
+    third, state = drive_inline(db_url, config, tmp_path / "storage", lost)
+    assert state == "done"
+    assert len(lost.executions) == len(jobs_of(db_url, third))
+    assert final_state(db_url, third) == final_state(db_url, first)
