@@ -271,6 +271,13 @@ def test_train_stores_a_model_that_render_draws(tmp_path: Path) -> None:
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
 
 
+def test_render_draws_a_model_of_the_small_env(finished_run: str, tmp_path: Path) -> None:
+    gif = tmp_path / "cursor.gif"
+    code, out = invoke("render", "1", "-o", str(gif), "--db", finished_run)
+    assert code == 0, out
+    assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+
 def test_bad_train_input_exits_2(finished_run: str, tmp_path: Path) -> None:
     db = tmp_path / "minsub.db"
     for args, expected in (

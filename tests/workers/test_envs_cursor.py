@@ -182,3 +182,27 @@ def test_registered_step_limit_is_the_envs_own() -> None:
     finally:
         _ADAPTERS.pop(env_id, None)
         gym.registry.pop(env_id, None)
+
+
+def test_rgb_array_render_draws_target_and_cursor() -> None:
+    env = make(CURSOR_ENV_ID, render_mode="rgb_array")
+    env.reset(seed=4)
+    first = env.render()
+    assert (
+        isinstance(first, np.ndarray) and first.shape == (160, 160, 3) and first.dtype == np.uint8
+    )
+    red = (first == (220, 50, 50)).all(axis=-1)
+    green = (first == (60, 170, 60)).all(axis=-1)
+    assert red.any() and green.any()
+    for _ in range(5):
+        env.step(np.array([1.0, 0.0], dtype=np.float32))
+    moved = env.render()
+    assert isinstance(moved, np.ndarray)
+    # The cursor moved right, and its path stays drawn behind it.
+    assert (
+        np.argwhere((moved == (220, 50, 50)).all(axis=-1))[:, 1].mean()
+        > np.argwhere(red)[:, 1].mean()
+    )
+    assert (moved == (70, 110, 220)).all(axis=-1).any()
+    with pytest.raises(ValueError, match="render_mode"):
+        CursorPointingEnv(render_mode="human")

@@ -27,8 +27,9 @@ time + effort alone is ``sqrt(time_cost / effort_cost)`` ≈ 0.71 of the maximum
 clicking near the target's centre instead of at its rim costs more steps (time) and, with the
 signal-dependent noise, a slower final approach.
 
-Pure Python and numpy, about 10 µs a step. Build it with
-``workers.envs.make("minsub/CursorPointing-v0")`` to get ``info["reward_components"]``.
+``render_mode="rgb_array"`` draws the box, the target and the cursor's path as a 160 x 160 image
+(what ``minsub-orch render`` writes as a GIF). Pure Python and numpy, about 10 µs a step. Build
+it with ``workers.envs.make("minsub/CursorPointing-v0")`` to get ``info["reward_components"]``.
 """
 
 from __future__ import annotations
@@ -56,11 +57,12 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
     (target - position). Action (float32, 2): the velocity command in ``[-1, 1]^2``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (gymnasium's convention)
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012
 
     def __init__(
         self,
         *,
+        render_mode: str | None = None,
         max_speed: float = 0.05,
         noise: float = 0.3,
         target_radius: float = 0.1,
@@ -93,6 +95,9 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         }.items():
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {value!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
         if min_distance >= 1.6:
             raise ValueError(
                 f"min_distance: must be < 1.6 for targets in the box, got {min_distance}"
@@ -117,6 +122,7 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._dist = 0.0
         self._steps = 0
         self._limit = CURSOR_MAX_STEPS
+        self._path: list[tuple[float, float]] = []
 
     def _obs(self) -> np.ndarray:
         x, y = self._x, self._y
@@ -134,6 +140,7 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
             if dist >= self.min_distance:
                 break
         self._x, self._y, self._dist = x, y, dist
+        self._path = [(x, y)]
         self._steps = 0
         self._limit = self.max_steps if self.max_steps is not None else self._registered_limit()
         return self._obs(), {"distance": dist}
@@ -158,6 +165,7 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._y += min(max(vmax * (ay + sd * ey), -limit), limit)
         dist = math.hypot(self._tx - self._x, self._ty - self._y)
         approach, self._dist = self._dist - dist, dist
+        self._path.append((self._x, self._y))
         self._steps += 1
         out = abs(self._x) > 1.0 or abs(self._y) > 1.0
         clicked = not out and dist <= self.target_radius and speed <= self.click_speed
@@ -175,6 +183,23 @@ class CursorPointingEnv(gym.Env[np.ndarray, np.ndarray]):
         info: dict[str, Any] = {f"reward_{k}": v for k, v in comps.items()}
         info["distance"] = dist
         return self._obs(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The box (grey frame), the target (green disk) and the cursor's path so far (blue, the
+        cursor itself red), as a `(160, 160, 3)` uint8 image; None without a render mode."""
+        if self.render_mode is None:
+            return None
+        size, half = 160, 80.0
+        yy, xx = np.mgrid[0:size, 0:size]
+        # Pixel centres in env units: the image spans [-1.1, 1.1]^2, y pointing up.
+        ux, uy = (xx + 0.5 - half) / half * 1.1, (half - yy - 0.5) / half * 1.1
+        frame = np.full((size, size, 3), 255, dtype=np.uint8)
+        frame[(np.abs(ux) > 1.0) | (np.abs(uy) > 1.0)] = (200, 200, 200)
+        frame[np.hypot(ux - self._tx, uy - self._ty) <= self.target_radius] = (60, 170, 60)
+        for px, py in self._path:
+            frame[np.hypot(ux - px, uy - py) <= 0.015] = (70, 110, 220)
+        frame[np.hypot(ux - self._x, uy - self._y) <= 0.035] = (220, 50, 50)
+        return frame
 
 
 CURSOR_ADAPTER = EnvAdapter.from_info_keys(
