@@ -127,6 +127,8 @@ class Job(Base):
     eval_seconds: Mapped[float | None]
     error: Mapped[str | None] = mapped_column(Text)
     traceback: Mapped[str | None] = mapped_column(Text)
+    log_tail: Mapped[str | None] = mapped_column(Text)
+    """the last lines the failed attempt printed, logged or warned (`workers.logtail`)"""
     model_id: Mapped[int | None]
     """the model this job produced (models.job_id points back, with a foreign key)"""
     training_key: Mapped[str | None] = mapped_column(String(64), index=True)

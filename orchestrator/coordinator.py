@@ -443,6 +443,7 @@ class Coordinator:
             job.finished_at = utcnow()
             if result is None:
                 job.error, job.traceback = outcome.error, outcome.traceback
+                job.log_tail = outcome.log_tail
                 job.state = "pending" if job.attempts < self.config.max_attempts else "failed"
                 log.warning("job %s attempt %s failed: %s", job.id, job.attempts, outcome.error)
                 return job.state
@@ -482,7 +483,7 @@ class Coordinator:
         if self.space.scales is not None:
             self._describe_model(session, model)
         job.state, job.model_id = "done", model.id
-        job.error = job.traceback = None
+        job.error = job.traceback = job.log_tail = None
 
     # Features ------------------------------------------------------------------------------------
 

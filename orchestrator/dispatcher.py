@@ -19,12 +19,14 @@ from urllib.parse import urlparse
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+from workers.logtail import LogTail
 from workers.training import JobResult, JobSpec, run_job
 
 # Ray re-executes a task whose worker process or node died (a system failure) this many times;
 # exceptions raised by training are not retried by Ray but by the coordinator (max_attempts),
 # so that every attempt is counted in the database.
 SYSTEM_RETRIES = 3
+LOG_TAIL_LINES = 50  # of a failed task's output, stored with its traceback
 
 
 class ClusterUnreachableError(ConnectionError):
@@ -43,6 +45,8 @@ class TaskOutcome:
     node_id: str | None
     started_at: float
     finished_at: float
+    log_tail: str | None = None
+    """a failed task's last printed, logged or warned lines"""
 
 
 def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None) -> TaskOutcome:
@@ -57,8 +61,10 @@ def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None
         if board is not None:
             board.report.remote(key, done, total)
 
+    tail = LogTail(lines=LOG_TAIL_LINES)
     try:
-        result = run_job(spec, progress=report)
+        with tail.capturing():
+            result = run_job(spec, progress=report)
     except Exception as exc:
         return TaskOutcome(
             key,
@@ -69,6 +75,7 @@ def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None
             node_id,
             started,
             time.time(),
+            tail.text(),
         )
     return TaskOutcome(key, result, None, None, host, node_id, started, time.time())
 

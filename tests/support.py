@@ -10,6 +10,7 @@ import socket
 import subprocess
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -88,6 +89,8 @@ def _training_raises() -> Iterator[None]:
     import orchestrator.dispatcher as dispatcher
 
     def diverge(spec: Any, **_: Any) -> Any:
+        print("rollout 3: mean reward -inf")
+        warnings.warn("the policy's log-std overflowed", RuntimeWarning, stacklevel=1)
         raise FloatingPointError("NaN in the policy loss (injected by the test)")
 
     real = dispatcher.run_job

@@ -145,6 +145,10 @@ def test_a_failing_training_is_retried_then_failed_with_its_traceback(
         assert (
             job.traceback and job.traceback.startswith("Traceback") and "diverge" in job.traceback
         )
+        # What the training printed and warned before it raised is kept with the traceback.
+        assert job.log_tail is not None
+        assert "rollout 3: mean reward -inf" in job.log_tail
+        assert "RuntimeWarning: the policy's log-std overflowed" in job.log_tail
         it = s.scalars(select(Iteration)).one()
         assert it.n_candidates_done == 1 and it.chosen_candidate == 1
 
