@@ -32,6 +32,7 @@ def test_the_readme_shows_the_walkthrough() -> None:
         "pool",
         "sql",
         "plot",
+        "render",
         "config show",
         "config validate",
     ):
@@ -54,4 +55,5 @@ def test_every_readme_command_runs(tmp_path: Path) -> None:
         assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         ran.append(command)
     assert (tmp_path / "run1.png").stat().st_size > 10_000
+    assert (tmp_path / "cursor.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert len(ran) >= 12
