@@ -46,6 +46,7 @@ from orchestrator.failpoints import failpoint
 from orchestrator.features import FeatureSpace, demonstration_matrix
 from orchestrator.progress import IterationSummary, NullReporter, Reporter
 from orchestrator.seeding import derive_seed, eval_seeds
+from workers import hyperparams as hp_mod
 from workers.envs import adapter_for
 from workers.training import EpisodeRecord, JobResult, JobSpec, TrainSpec
 
@@ -113,11 +114,15 @@ def job_spec_dict(
 
 
 def training_key(spec: dict[str, Any], parent_hash: str | None) -> str:
-    """sha256 of what a job's training and evaluation yield: its stored spec, with the parent
-    named by artifact hash instead of this database's row id. Checkpointing changes where a
-    training saves, not what it is, so `checkpoint_every` is left out."""
+    """sha256 of what a job's training and evaluation yield: its stored spec with the parent
+    named by artifact hash instead of this database's row id, the *effective* hyperparameters
+    (so that changed defaults never match), and the versions of the libraries that train (so
+    that an upgrade trains again). Checkpointing changes where a training saves, not what it is:
+    `checkpoint_every` is left out."""
     what = {k: v for k, v in spec.items() if k not in ("parent_model_id", "checkpoint_every")}
+    what["hyperparams"] = hp_mod.resolve(spec["algo"], spec["env_id"], spec["hyperparams"])
     what["parent_hash"] = parent_hash
+    what["versions"] = {k: v for k, v in library_versions().items() if k != "ray"}
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 

@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import NamedTuple
 
+import pytest
 from sqlalchemy import select
 
 from db.engine import make_engine, session_scope
 from db.models import Job, Model
+from orchestrator.coordinator import job_spec_dict, training_key
 from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config
+from workers import hyperparams as hp_mod
 
 
 class JobRow(NamedTuple):
@@ -70,6 +73,30 @@ def test_a_run_that_differs_later_reuses_only_the_trainings_it_shares(
     reused = {key for key, job in jobs.items() if job.reused_job_id is not None}
     assert reused == {key for key in jobs if key[1] < 2}
     assert sorted(dispatcher.executions) == sorted(j.id for k, j in jobs.items() if k[1] == 2)
+
+
+def test_the_key_changes_with_what_changes_the_training(monkeypatch: pytest.MonkeyPatch) -> None:
+    import orchestrator.coordinator as coordinator
+
+    spec = job_spec_dict(
+        tiny_config(), weights={"time": 1.0}, seed=3, timesteps=256, parent_model_id=None
+    )
+    key = training_key(spec, None)
+    assert training_key(dict(spec, parent_model_id=99, checkpoint_every=512), None) == key
+    assert training_key(spec, "ab" * 32) != key
+    assert training_key(dict(spec, seed=4), None) != key
+    assert training_key(dict(spec, eval_seeds=[1, 2, 3]), None) != key
+    # The effective hyperparameters count, not how they were written...
+    base = dict(spec, hyperparams={})
+    default_epochs = hp_mod.resolve(spec["algo"], spec["env_id"], {})["n_epochs"]
+    spelled_out = dict(base, hyperparams={"n_epochs": default_epochs})
+    assert training_key(spelled_out, None) == training_key(base, None)
+    other = dict(base, hyperparams={"n_epochs": default_epochs + 1})
+    assert training_key(other, None) != training_key(base, None)
+    # ... and another torch trains again.
+    versions = coordinator.library_versions()
+    monkeypatch.setattr(coordinator, "library_versions", lambda: versions | {"torch": "0.0.1"})
+    assert training_key(spec, None) != key
 
 
 def test_reuse_off_or_a_lost_artifact_trains_again(db_url: str, tmp_path: Path) -> None:
