@@ -4,6 +4,9 @@ x is the run's cumulative environment steps (every novice and every candidate of
 to t, reused trainings included: they are part of what the run needed), y the return of
 iteration t's chosen learner and of the best novice; the plain-PPO curve comes from
 `bench/plain_ppo.py`'s JSON (one training on the default reward, evaluated on the same seeds).
+It also prints, as markdown, plain PPO's gamma at each of its evaluations against the run's own
+reference pool R, with the run's features and scales (models mode: mean feature vectors,
+ALGORITHM.md section 7), beside each iteration's learner.
 
     python bench/plot_baseline.py --db results.db --run 13 --ppo docs/data/plain_ppo.json \\
         -o docs/img/baseline.png
@@ -14,15 +17,39 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 from sqlalchemy import func, select
 
+from db import repository as repo
 from db.engine import make_readonly_engine, session_scope
-from db.models import Iteration, Job, Model
+from db.models import Iteration, Job, Model, Run
+from db.repository import EpisodeTable
+from minsub_core import dominance, dominance_per_feature
+from orchestrator.config import ExperimentConfig
+from orchestrator.features import FeatureSpace
+from workers.envs import adapter_for
+
+HORIZON = 1600  # BipedalWalker-v3's time limit
+
+
+def as_table(point: dict[str, Any]) -> EpisodeTable:
+    """The episodes of one plain-PPO evaluation, as the run's episodes are read."""
+    n = len(point["lengths"])
+    return EpisodeTable(
+        model_ids=np.zeros(n, dtype=np.int64),
+        seed_index=np.arange(n, dtype=np.int64),
+        lengths=np.array(point["lengths"], dtype=np.int64),
+        horizons=np.full(n, HORIZON, dtype=np.int64),
+        failed=np.array([o == "failure" for o in point["outcomes"]], dtype=bool),
+        returns=np.full(n, point["return_mean"]),
+        costs=point["episode_costs"],
+    )
 
 
 def main() -> None:
@@ -48,20 +75,49 @@ def main() -> None:
             )
         )
         rows = s.execute(
-            select(Iteration.index, Iteration.chosen_return)
+            select(Iteration.index, Iteration.chosen_return, Iteration.gamma)
             .where(Iteration.run_id == args.run, Iteration.state == "updated")
             .order_by(Iteration.index)
         ).all()
+        run = s.get(Run, args.run)
+        assert run is not None and run.scales is not None
+        config = ExperimentConfig.model_validate(run.config)
+        adapter = adapter_for(run.env_id)
+        space = FeatureSpace(
+            adapter.components,
+            tuple(run.features),
+            adapter.rate_components,
+            config.pad,
+            tuple(run.scales),
+        )
+        novices = [m.model_id for m in repo.reference_members(s, args.run)]
+        tables = repo.episodes_of(s, novices, run.env_id).by_model()
+        reference = np.array([space.normalised(tables[m]).mean(axis=0) for m in novices])
     if best_novice is None or not rows:
         raise SystemExit(f"run {args.run} has no evaluated pool or no finished iteration")
     xs: list[int] = []
     ys: list[float] = []
     total = pool_steps
-    for index, chosen_return in rows:
+    print("| MinSub run: iteration | total steps | learner return | gamma |")
+    print("|--:|--:|--:|--:|")
+    for index, chosen_return, gamma in rows:
         total += int(steps_of.get(index, 0))
         xs.append(total)
         ys.append(float("nan") if chosen_return is None else chosen_return)
+        print(f"| {index} | {total:,} | {chosen_return:.1f} | {gamma:.2f} |")
     ppo = json.loads(args.ppo.read_text())["points"]
+    tol = config.minsub.dominance_tol
+    print(f"\n| plain PPO: steps | return | falls | gamma | gamma_k ({' / '.join(run.features)}) |")
+    print("|--:|--:|--:|--:|---|")
+    for point in ppo:
+        learner = space.normalised(as_table(point)).mean(axis=0)
+        per = dominance_per_feature(learner, reference, tol=tol)
+        print(
+            f"| {point['timesteps']:,} | {point['return_mean']:.1f} "
+            f"| {point['outcomes'].count('failure')}/{len(point['outcomes'])} "
+            f"| {dominance(learner, reference, tol=tol):.2f} "
+            f"| {' / '.join(f'{g:.2f}' for g in per)} |"
+        )
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     ax.plot(
         [p["timesteps"] for p in ppo],

@@ -41,6 +41,8 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Show or check a config.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
+db_app = typer.Typer(help="The database itself.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
 
 BAD_INPUT = 2
 
@@ -100,13 +102,20 @@ def writable_engine(db: str | None) -> Engine:
     return engine
 
 
-def existing_engine(db: str | None) -> Engine:
-    """An engine on a database that must already hold minsub-orch data (read commands)."""
+def open_existing(db: str | None) -> Engine:
     url = resolve_url(db)
     if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
         fail(f"database {url} does not exist (launch a run first, or pass --db)")
-    engine = make_engine(db)
-    check_schema(engine, allow_empty=False)
+    return make_engine(db)
+
+
+def existing_engine(db: str | None, *, upgrade_schema: bool = False) -> Engine:
+    """An engine on a database that must already hold minsub-orch data: at the head schema
+    for the read commands, brought to it with `upgrade_schema` (resume, `db upgrade`)."""
+    engine = open_existing(db)
+    check_schema(engine, allow_empty=False, require_head=not upgrade_schema)
+    if upgrade_schema:
+        upgrade(engine)
     return engine
 
 
@@ -239,8 +248,7 @@ def resume(
     with user_errors():
         if address:
             check_address(address)
-        engine = existing_engine(db)
-        upgrade(engine)
+        engine = existing_engine(db, upgrade_schema=True)
         with session_scope(engine) as session:
             from db.repository import get_run
 
@@ -556,6 +564,18 @@ def config_validate(
     with user_errors():
         experiment = load_config(preset, config, [])
     console.print(f"{config}: ok ({experiment.env_id}, {experiment.iterations} iterations)")
+
+
+@db_app.command("upgrade")
+def db_upgrade(db: DbOption = None) -> None:
+    """Bring a database written by an older minsub-orch to this version's schema (additive
+    Alembic migrations, one transaction; launch and resume do it on their own)."""
+    with user_errors():
+        engine = open_existing(db)
+        before = check_schema(engine, allow_empty=False)
+        upgrade(engine)
+        after = check_schema(engine)
+    console.print(f"schema {before} -> {after}" if before != after else f"schema {after}: current")
 
 
 def main() -> None:

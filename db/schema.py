@@ -34,11 +34,15 @@ def current_revision(engine: Engine) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
-def check_schema(engine: Engine, *, allow_empty: bool = True) -> str | None:
+def check_schema(
+    engine: Engine, *, allow_empty: bool = True, require_head: bool = False
+) -> str | None:
     """The database's revision, after checking that this code knows it.
 
     Raises `SchemaError` for a revision this code does not know (a database written by a newer
-    minsub-orch, or not by minsub-orch at all), or for an empty database when not allowed.
+    minsub-orch, or not by minsub-orch at all), for an empty database when not allowed, and,
+    with `require_head` (what readers need: the models describe the head schema), for an older
+    revision, saying how to upgrade it.
     """
     revision = current_revision(engine)
     if revision is None:
@@ -56,6 +60,12 @@ def check_schema(engine: Engine, *, allow_empty: bool = True) -> str | None:
             f"the database has schema version {revision!r}, unknown to this minsub-orch "
             f"(it knows up to {head_revision()!r}); it was probably written by a newer version: "
             "upgrade minsub-orch"
+        )
+    if require_head and revision != head_revision():
+        raise SchemaError(
+            f"the database has schema version {revision!r}, older than this minsub-orch's "
+            f"{head_revision()!r}: upgrade it with `minsub-orch db upgrade` (launch and resume "
+            "upgrade it too)"
         )
     return revision
 

@@ -271,6 +271,25 @@ def test_train_stores_a_model_that_render_draws(tmp_path: Path) -> None:
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
 
 
+def test_an_older_database_is_read_only_after_db_upgrade(tmp_path: Path) -> None:
+    from db.engine import make_engine
+    from db.schema import head_revision, upgrade
+
+    db = str(tmp_path / "old.db")
+    upgrade(make_engine(db), revision="0001")
+    code, out = invoke("status", "--db", db)
+    assert code == 2 and "older than this minsub-orch's" in out and "minsub-orch db upgrade" in out
+    code, out = invoke("db", "upgrade", "--db", db)
+    assert code == 0 and f"schema 0001 -> {head_revision()}" in out, out
+    code, out = invoke("status", "--db", db)
+    assert code == 0, out
+    code, out = invoke("db", "upgrade", "--db", db)
+    assert code == 0 and "current" in out
+    code, out = invoke("db", "upgrade", "--db", str(tmp_path / "missing.db"))
+    assert code == 2 and "does not exist" in out
+    assert not (tmp_path / "missing.db").exists()
+
+
 def test_render_draws_a_model_of_the_small_env(finished_run: str, tmp_path: Path) -> None:
     gif = tmp_path / "cursor.gif"
     code, out = invoke("render", "1", "-o", str(gif), "--db", finished_run)
