@@ -411,7 +411,7 @@ class Coordinator:
     def _reuse(self, job_id: int) -> str | None:
         """Store the model and episodes of the same training done before, in this or another run,
         as this job's (one transaction); returns the job's label, or None (it must train) when
-        there is none or its artifact is gone."""
+        there is none or its artifact is gone or damaged."""
         with session_scope(self.engine) as session:
             job = session.get(Job, job_id)
             assert job is not None
@@ -420,7 +420,11 @@ class Coordinator:
             done = repo.finished_training(session, job.training_key, other_than=job.id)
             if done is None or not Path(done.artifact_path).is_file():
                 return None
-            data = read_artifact(Path(done.artifact_path), done.artifact_hash)
+            try:
+                data = read_artifact(Path(done.artifact_path), done.artifact_hash)
+            except Exception as err:  # unreadable, undecodable or no longer matching its hash
+                log.warning("job %s trains: the artifact of its earlier training: %s", job.id, err)
+                return None
             path = write_artifact(self.storage, data, done.artifact_hash)
             model = self._add_model(
                 session, job, timesteps=done.timesteps, digest=done.artifact_hash, path=path

@@ -99,7 +99,7 @@ def test_the_key_changes_with_what_changes_the_training(monkeypatch: pytest.Monk
     assert training_key(spec, None) != key
 
 
-def test_reuse_off_or_a_lost_artifact_trains_again(db_url: str, tmp_path: Path) -> None:
+def test_reuse_off_or_a_lost_or_damaged_artifact_trains_again(db_url: str, tmp_path: Path) -> None:
     config = tiny_config(iterations=1)
     first, _ = drive_inline(db_url, config, tmp_path / "storage")
     off = InlineDispatcher()
@@ -108,10 +108,15 @@ def test_reuse_off_or_a_lost_artifact_trains_again(db_url: str, tmp_path: Path) 
     )
     assert len(off.executions) == len(jobs_of(db_url, second))
     assert all(j.reused_job_id is None for j in jobs_of(db_url, second).values())
-    # Both earlier runs' artifacts gone (same storage folder per run id, removed here): train.
+    # Both earlier runs' artifacts gone or damaged (one flipped byte): train.
     for folder in (tmp_path / "storage").iterdir():
-        for artifact in (folder / "models").iterdir():
-            artifact.unlink()
+        for i, artifact in enumerate(sorted((folder / "models").iterdir())):
+            if i % 2:
+                artifact.unlink()
+            else:
+                data = bytearray(artifact.read_bytes())
+                data[len(data) // 2] ^= 0xFF
+                artifact.write_bytes(bytes(data))
     lost = InlineDispatcher()
     third, state = drive_inline(db_url, config, tmp_path / "storage", lost)
     assert state == "done"
