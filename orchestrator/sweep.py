@@ -73,11 +73,12 @@ def _nest(dotted: dict[str, Any]) -> dict[str, Any]:
     return nested
 
 
-def _label(values: dict[str, Any]) -> str:
-    def show(v: Any) -> str:
-        return "+".join(map(str, v)) if isinstance(v, list) else str(v).lower()
+def _show(value: Any) -> str:
+    return "+".join(map(str, value)) if isinstance(value, list) else str(value).lower()
 
-    return ",".join(f"{key}={show(value)}" for key, value in values.items())
+
+def _label(values: dict[str, Any]) -> str:
+    return ",".join(f"{key}={_show(value)}" for key, value in values.items())
 
 
 def load_sweep(path: Path) -> tuple[SweepFile, list[Point]]:
@@ -160,6 +161,7 @@ def summarise(status: dict[str, Any]) -> dict[str, Any]:
         "best_return": best["chosen_return"] if best else None,
         "last_gamma": done[-1]["gamma"] if done else None,
         "last_return": done[-1]["chosen_return"] if done else None,
+        "reused_jobs": status["reused_jobs"],
     }
 
 
@@ -188,6 +190,7 @@ def run_sweep(
             "storage": str(storage.resolve()),
             "workers": sweep.workers,
             "label": p.label,
+            "values": {key: _show(value) for key, value in p.values.items()},
         }
         for p in points
     ]
@@ -208,9 +211,12 @@ def run_sweep(
     rows = []
     for index in range(len(results)):
         result = results[index]
-        label = result.config["point"]["label"] if result.config else "?"
+        point: dict[str, Any] = (
+            result.config["point"] if result.config else {"label": "?", "values": {}}
+        )
         metrics = result.metrics or {}
-        row = {"point": label} | {
+        # One column per grid key, so that a wide grid still reads as a table.
+        row = {"label": point["label"], **point["values"]} | {
             k: metrics.get(k)
             for k in (
                 "run",
@@ -220,10 +226,12 @@ def run_sweep(
                 "best_return",
                 "last_gamma",
                 "last_return",
+                "reused_jobs",
             )
         }
         if result.error is not None:
             row["state"] = f"error: {type(result.error).__name__}"
         rows.append(row)
     order = {p.label: i for i, p in enumerate(points)}
-    return sorted(rows, key=lambda r: order.get(r["point"], len(order)))
+    rows.sort(key=lambda r: order.get(r["label"], len(order)))
+    return [{k: v for k, v in r.items() if k != "label"} for r in rows]

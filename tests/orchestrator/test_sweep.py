@@ -56,6 +56,17 @@ def test_a_sweep_runs_each_point_once_and_resumes(tmp_path: Path) -> None:
         runs = conn.execute("SELECT name, state FROM runs ORDER BY id").fetchall()
         jobs = conn.execute("SELECT count(*) FROM jobs").fetchone()
     assert runs == [("tiny/augmentation=false", "done"), ("tiny/augmentation=true", "done")]
+    # The points differ only in augmentation: the second took the first one's novices and its
+    # iteration 0 instead of training them again.
+    with sqlite3.connect(db) as conn:
+        reused = conn.execute(
+            "SELECT j.kind, j.iteration FROM jobs j JOIN runs r ON r.id = j.run_id "
+            "WHERE j.reused_job_id IS NOT NULL AND r.name = 'tiny/augmentation=true'"
+        ).fetchall()
+    assert {kind for kind, _ in reused} == {"pool_init", "candidate"}
+    # The summary has a column per grid key, with the point's value in it.
+    cells = [line.split("│")[1].strip() for line in first.output.splitlines() if "│" in line]
+    assert {"false", "true"} <= set(cells)
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0, again.output
     with sqlite3.connect(db) as conn:
