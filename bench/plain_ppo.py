@@ -2,9 +2,9 @@
 
 The MinSub runs are compared with one PPO training on the default reward (all weights 1) that is
 given the run's whole environment-step budget (novices + every candidate). This trains once with
-the quick preset's PPO settings and, every `--every` timesteps, evaluates the policy on the quick
-run's common evaluation seeds (`eval_seeds(0, 5)`) with the same `evaluate` a run uses, so its
-numbers stand beside the learner's directly.
+the quick preset's PPO settings and, every `--every` timesteps, evaluates the policy on the common
+evaluation seeds of a quick run with run seed `--seed` (`eval_seeds(seed, 5)`) with the same
+`evaluate` a run uses, so its numbers stand beside that run's learners directly.
 
     python bench/plain_ppo.py --timesteps 1609728 --every 102400 --out docs/data/plain_ppo.json
 """
@@ -30,12 +30,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--timesteps", type=int, default=1_609_728)
     parser.add_argument("--every", type=int, default=102_400)
-    parser.add_argument("--seed", type=int, default=0, help="the training's seed")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the training's seed; evaluation on the common seeds of a run with this run seed",
+    )
     parser.add_argument("--out", type=Path, default=Path("plain_ppo.json"))
     args = parser.parse_args()
 
     config = build_config(preset="quick")
-    seeds = eval_seeds(config.seed, config.eval_episodes)
+    seeds = eval_seeds(args.seed, config.eval_episodes)
     spec = TrainSpec(
         env_id=config.env_id,
         weights={},

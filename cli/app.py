@@ -480,17 +480,18 @@ def plot(
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
     db: DbOption = None,
 ) -> None:
-    """Features and return per iteration (seeds as bands) and gamma."""
+    """Features and return per iteration (seeds as bands, novices as dotted lines) and gamma."""
     from cli.plots import plot_run
-    from orchestrator.reports import candidate_features, run_status
+    from orchestrator.reports import candidate_features, pool_at, run_status
 
     with user_errors():
         engine = existing_engine(db)
         with session_scope(engine) as session:
             status_ = run_status(session, run_id)
             candidates = candidate_features(session, run_id)
+            reference = pool_at(session, run_id, -1)
     try:
-        plot_run(status_, candidates, output)
+        plot_run(status_, candidates, output, reference=reference)
     except ValueError as err:
         fail(str(err))
     console.print(f"wrote {output}")

@@ -13,11 +13,19 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 
-def plot_run(status: dict[str, Any], candidates: list[dict[str, Any]], path: Path) -> None:
+def plot_run(
+    status: dict[str, Any],
+    candidates: list[dict[str, Any]],
+    path: Path,
+    *,
+    reference: list[dict[str, Any]] | None = None,
+) -> None:
     """One panel per feature, one for the env return, one for gamma; x = iteration.
 
-    The line is the chosen learner; the band spans all of the iteration's candidates (seeds).
-    Features are in normalised cost units (lower is better).
+    The line is the chosen learner; the band spans all of the iteration's candidates (seeds);
+    dotted grey lines are the reference pool R (`reference`: `reports.pool_at(..., -1)` rows),
+    the novices gamma counts the learner against. Features are in normalised cost units (lower
+    is better).
     """
     features: list[str] = status["features"]
     done = [it for it in status["iterations"] if it["state"] == "updated"]
@@ -46,6 +54,11 @@ def plot_run(status: dict[str, Any], candidates: list[dict[str, Any]], path: Pat
             hi = [max(per_it.get(x, [np.nan])) for x in xs]
             ax.fill_between(xs, lo, hi, alpha=0.25, label="candidates")
             ax.plot(xs, chosen, "o-", label="chosen learner")
+            for i, novice in enumerate(reference or []):
+                value = novice["return"] if panel == "return" else novice["features"][panel]
+                ax.axhline(
+                    value, color="grey", ls=":", lw=1, label="novices (R)" if i == 0 else None
+                )
             ax.legend(fontsize=7)
         ax.set_title(panel if panel in ("return", "gamma") else f"{panel} (cost / s)")
         ax.set_xlabel("iteration")
