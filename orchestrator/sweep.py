@@ -17,7 +17,11 @@ A sweep file (TOML):
 
 Every point is validated before anything runs. Running the same file again skips the points whose
 run is done and resumes the others from the database, so an interrupted sweep loses only the
-trainings in flight.
+trainings in flight. Points that share trainings (the novices, and the iterations before their
+configs make a difference) train them once: a later point's job takes the earlier one's model
+(`reuse_trainings`). With `concurrent > 1`, two points may train the same thing at the same time;
+`concurrent = 1` with more `workers` shares the most. `bench/ablation.toml` is the proposal's
+ablation.
 """
 
 from __future__ import annotations
