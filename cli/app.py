@@ -196,11 +196,16 @@ def _drive(
         status = run_status(session, run_id)
     if state == "failed":
         fail(f"run {run_id} failed: {status['message']}", code=1)
-    last = [it for it in status["iterations"] if it["state"] == "updated"]
-    console.print(
-        f"run {run_id} {state}: {len(last)} iteration(s), best model {status['best_model']}, "
-        f"gamma {fmt(last[-1]['gamma']) if last else '-'}"
+    done = [it for it in status["iterations"] if it["state"] == "updated"]
+    best = next((it for it in done if it["chosen_model"] == status["best_model"]), None)
+    # The best learner need not be the last one: say which iteration and gamma each has.
+    best_text = (
+        f"best model {status['best_model']} (iteration {best['index']}, gamma {fmt(best['gamma'])})"
+        if best
+        else "no best model"
     )
+    last_text = f"last gamma {fmt(done[-1]['gamma'])}" if done else "no iteration"
+    console.print(f"run {run_id} {state}: {len(done)} iteration(s), {best_text}, {last_text}")
 
 
 @app.command()

@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from cli.console import console, errors
+from cli.console import console, errors, fmt
 from orchestrator.config import config_to_toml
 from tests.support import drive_inline, free_port, tiny_config
 
@@ -226,6 +226,15 @@ def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
         hosts = conn.execute("SELECT DISTINCT node_id FROM jobs").fetchall()
         assert all(h[0] for h in hosts)
         assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        best_model, best_iteration, best_gamma = conn.execute(
+            'SELECT r.best_model_id, i."index", i.gamma FROM runs r JOIN iterations i'
+            " ON i.run_id = r.id AND i.chosen_model_id = r.best_model_id"
+        ).fetchone()
+    # The final message names the best learner's iteration and gamma, not only the last gamma
+    # (rich wraps it at the terminal's width: compare the words).
+    words = " ".join(done.stdout.split())
+    best = f"best model {best_model} (iteration {best_iteration}, gamma {fmt(best_gamma)})"
+    assert f"{best}, last gamma" in words
     assert list((tmp_path / "minsub-runs" / "run-1" / "models").glob("*.zip"))
     assert (tmp_path / "minsub-runs" / "run-1" / "run.log").read_text()
 
