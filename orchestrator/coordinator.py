@@ -12,6 +12,7 @@ Only this module (through `db.repository`) writes the database.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -147,7 +148,9 @@ def episode_rows(
     ]
 
 
+@functools.cache
 def library_versions() -> dict[str, str]:
+    """The versions of the libraries this process runs (read once: every job's key uses them)."""
     from importlib.metadata import PackageNotFoundError, version
 
     found = {}
@@ -170,7 +173,7 @@ def create_run(engine: Engine, config: ExperimentConfig) -> int:
             seed=config.seed,
             env_id=config.env_id,
             features=features,
-            versions=library_versions(),
+            versions=dict(library_versions()),
         )
         session.add(run)
         session.flush()
@@ -418,11 +421,11 @@ class Coordinator:
             if job.training_key is None:  # a job written before schema 0002
                 return None
             done = repo.finished_training(session, job.training_key, other_than=job.id)
-            if done is None or not Path(done.artifact_path).is_file():
+            if done is None:
                 return None
             try:
                 data = read_artifact(Path(done.artifact_path), done.artifact_hash)
-            except Exception as err:  # unreadable, undecodable or no longer matching its hash
+            except Exception as err:  # gone, undecodable or no longer matching its hash
                 log.warning("job %s trains: the artifact of its earlier training: %s", job.id, err)
                 return None
             path = write_artifact(self.storage, data, done.artifact_hash)
