@@ -8,7 +8,8 @@ so that equal keys, in any run of a database, are one training (`reuse_trainings
 Identity (one definition, `_identity`, over canonical JSON): the spec with the *effective*
 hyperparameters (defaults resolved, so that a changed default never matches and a spelled-out
 default always does), the parent named by its artifact hash (not this database's row id), and
-the versions of the libraries that train (an upgrade trains again). Where a training saves
+the versions of the libraries that train (an upgrade trains again), and the evaluation protocol
+(`EVALUATION_PROTOCOL`: a change of how episodes run evaluates again). Where a training saves
 (`checkpoint_dir`, `checkpoint_every`) is not what it is, and is left out. A training's own
 identity (`TrainSpec.identity`, the same definition without the evaluation) names its checkpoints.
 """
@@ -32,6 +33,12 @@ from workers.models import model_hash, read_meta
 
 _MAX_SEED = 2**31 - 1
 _TRAINING_LIBRARIES = ("minsub-orch", "torch", "stable-baselines3", "gymnasium", "numpy")
+
+
+EVALUATION_PROTOCOL = 2
+"""How `workers.training.evaluate` runs episodes, part of every job's key: 2 is one env per
+episode. Keys of earlier versions (one env for all of a job's seeds, whose episodes depended on
+the episodes before them) lack it, so their episodes are never reused."""
 
 
 @functools.cache
@@ -270,4 +277,5 @@ class JobSpec:
             what = self.train._what(parent_hash)
         what["eval_seeds"] = list(self.eval_seeds)
         what["eval_env_ids"] = list(self.eval_env_ids)
+        what["evaluation"] = EVALUATION_PROTOCOL
         return _identity(what)

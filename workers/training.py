@@ -285,21 +285,29 @@ def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput
 
 
 def evaluate(model: bytes | LoadedModel, env_id: str, seeds: Sequence[int]) -> list[EpisodeRecord]:
-    """One deterministic episode per seed on `env_id` (the env's own reward, all components)."""
+    """One deterministic episode per seed on `env_id` (the env's own reward, all components).
+
+    Each episode gets an env of its own: BipedalWalker keeps its Box2D world (terrain bodies,
+    contacts) across `reset(seed)`, so in a shared env an episode depended on the episodes run
+    before it (seed 20 returned 257.6 alone and -29.2 after seeds 18 and 19). With one env per
+    episode an episode is a function of (model, env, seed) only, whatever chunk it runs in."""
     loaded = model if isinstance(model, LoadedModel) else load_model(model)
     adapter_for(env_id)  # a clear ValueError for an unknown env id
+    episodes: list[EpisodeRecord] = []
     with single_thread():
-        env = make(env_id)
-        try:
-            expected = loaded.model.observation_space.shape
-            if env.observation_space.shape != expected:
-                raise ValueError(
-                    f"env_id: {env_id!r} observations have shape {env.observation_space.shape}, "
-                    f"the model expects {expected}"
-                )
-            return [run_episode(loaded, env, env_id, int(s)) for s in seeds]
-        finally:
-            env.close()
+        for seed in seeds:
+            env = make(env_id)
+            try:
+                expected = loaded.model.observation_space.shape
+                if env.observation_space.shape != expected:
+                    raise ValueError(
+                        f"env_id: {env_id!r} observations have shape "
+                        f"{env.observation_space.shape}, the model expects {expected}"
+                    )
+                episodes.append(run_episode(loaded, env, env_id, int(seed)))
+            finally:
+                env.close()
+    return episodes
 
 
 def run_job(spec: JobSpec, *, progress: ProgressFn | None = None) -> JobResult:

@@ -127,12 +127,13 @@ def test_the_stored_spec_reads_back_as_the_same_job() -> None:
     assert stored["hyperparams"] == {"n_epochs": 3}  # the overrides as given, not resolved
 
 
-def test_the_key_of_a_job_is_the_key_written_by_earlier_versions() -> None:
-    """Reuse across versions: the identity hash is the formula of schema 0002's training_key."""
+def test_the_key_of_a_job_is_the_earlier_formula_plus_the_evaluation_protocol() -> None:
+    """The identity hash is schema 0002's training_key formula with `evaluation` added: jobs of
+    earlier versions, evaluated in one shared env, are not reused (their episodes differ)."""
     import hashlib
     import json
 
-    from workers.specs import training_versions
+    from workers.specs import EVALUATION_PROTOCOL, training_versions
 
     spec = _job()
     local = ("parent_model_id", "checkpoint_every")
@@ -140,6 +141,7 @@ def test_the_key_of_a_job_is_the_key_written_by_earlier_versions() -> None:
     what["hyperparams"] = hp_mod.resolve(spec.train.algo, spec.train.env_id, {})
     what["parent_hash"] = None
     what["versions"] = training_versions()
+    what["evaluation"] = EVALUATION_PROTOCOL
     assert spec.key(None) == hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 

@@ -305,3 +305,15 @@ def test_bipedal_walker_smoke() -> None:
         assert set(e.costs) == {"progress", "posture", "torque", "fall"}
         assert math.isclose(sum(e.costs.values()), -e.env_return, abs_tol=1e-6)
         assert e.horizon in (1600, 2000)
+
+
+@pytest.mark.slow
+def test_a_bipedal_episode_does_not_depend_on_the_episodes_before_it() -> None:
+    """BipedalWalker keeps its Box2D world across `reset(seed)`: each episode gets its own env."""
+    spec = TrainSpec(
+        "BipedalWalker-v3", {}, seed=0, timesteps=512, hyperparams={"n_envs": 2, "n_steps": 256}
+    )
+    model = train(spec).model
+    with_others = evaluate(model, "BipedalWalker-v3", (18, 19, 20, 20))
+    alone = [evaluate(model, "BipedalWalker-v3", (s,))[0] for s in (18, 19, 20)]
+    assert _vector(with_others) == _vector([*alone, alone[2]])

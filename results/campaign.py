@@ -1,0 +1,300 @@
+"""The result campaign of docs/RESULTS.md: every run of questions 1 to 4, through launch/resume.
+
+    python results/campaign.py --dir /work/campaign            # start, or continue after a stop
+    python results/campaign.py --dir /work/campaign --plan     # each step and its run's state
+
+Every step is one `minsub-orch` run in one database (`DIR/results.db`, artifacts in
+`DIR/storage`), named after the step. Running this again skips the steps whose run is done and
+`resume`s the ones that exist (an interrupted campaign loses only the trainings in flight), so a
+campaign of many hours goes on across sessions: the product's own promise, used for its result.
+The script only reads the database; the runs write it.
+
+The steps (all BipedalWalker-v3 with the quick preset's PPO settings, the BipedalWalkerHardcore-v3
+zero-shot evaluation, 20 held-out report episodes per iteration and 100 for each result):
+
+- `minsub/seed=N` (N = 0..4): the quick preset, run seed N.
+- `ppo/seed=N`: plain PPO as a degenerate run: one candidate per iteration under the env's own
+  reward (w0 = 1, eta0 = 0), continuing the previous iteration's model (each iteration is a
+  checkpoint of one training: constant learning rate and clip range, so chunks only reset the
+  rollout envs), from scratch, no augmentation. Its budget is the `minsub/seed=N` run's total
+  environment steps, pool included, in about 200,000-step checkpoints; its novice pool is the
+  MinSub run's (same seeds: the trainings are reused), so its gammas are against the same R.
+- `frozen/seed=N` (N = 0..2): control (a), MinSub with eta0 = 0 (w stays w0; the selection of
+  candidates by J, warm starts and best-so-far stay).
+- `final-weights/seed=N` (N = 0..2): control (b), the `ppo` chain under the `minsub/seed=N` run's
+  final weights (its last iteration's w_t+1), from scratch, on the same budget.
+- `expert/<name>`: three experts, PPO chains of 5 x 204,800 steps under different weights.
+- `experts/seed=N` (N = 0..2): the quick preset with the three experts as `sb3` demonstrators
+  (exported with `minsub-orch export --format sb3`) and no novices.
+
+Steps run in list order; a step starts when the runs it needs are done and enough of the
+`--slots` worker slots are free (one per training in flight), and no step jumps an earlier one
+that waits for slots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import sqlalchemy as sa
+import tomli_w
+
+HARDCORE = "BipedalWalkerHardcore-v3"
+ROLLOUT = 8 * 256  # the quick preset's n_envs x n_steps: PPO trains in whole rollouts
+CHECKPOINT = 200_000
+EXPERT_STEPS = 5 * 204_800
+EXPERTS = {
+    "default": {"progress": 1.0, "torque": 1.0, "fall": 1.0},
+    "fast": {"progress": 2.0, "torque": 1.0, "fall": 1.0},
+    "frugal": {"progress": 1.0, "torque": 2.0, "fall": 1.0},
+}
+COMMON: dict[str, Any] = {"preset": "quick", "extra_eval_envs": [HARDCORE]}
+
+Table = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Step:
+    name: str
+    workers: int
+    config: Callable[[Campaign], Table]
+    """The run's config table (over the quick preset), read when the `after` runs are done."""
+    after: tuple[str, ...] = ()
+
+
+@dataclass
+class Campaign:
+    dir: Path
+    engine: sa.Engine = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.engine = sa.create_engine(f"sqlite:///{self.db}")
+
+    @property
+    def db(self) -> Path:
+        return self.dir / "results.db"
+
+    def run(self, name: str) -> tuple[int, str] | None:
+        """(id, state) of the latest run named `name`, or None."""
+        if not self.db.exists():
+            return None
+        with self.engine.connect() as c:
+            if not sa.inspect(c).has_table("runs"):
+                return None
+            row = c.execute(
+                sa.text("SELECT id, state FROM runs WHERE name = :n ORDER BY id DESC LIMIT 1"),
+                {"n": name},
+            ).first()
+        return None if row is None else (int(row[0]), str(row[1]))
+
+    def state(self, name: str) -> str | None:
+        found = self.run(name)
+        return None if found is None else found[1]
+
+    def scalar(self, sql: str, **params: Any) -> Any:
+        with self.engine.connect() as c:
+            return c.execute(sa.text(sql), params).scalar_one()
+
+    def total_steps(self, name: str) -> int:
+        """A done run's environment steps: its trainings (pool and candidates), reused or not."""
+        run = self.run(name)
+        assert run is not None
+        return int(
+            self.scalar(
+                "SELECT SUM(m.timesteps) FROM jobs j JOIN models m ON m.id = j.model_id "
+                "WHERE j.run_id = :r AND j.kind IN ('pool', 'candidate') AND j.state = 'done'",
+                r=run[0],
+            )
+        )
+
+    def final_weights(self, name: str) -> dict[str, float]:
+        import json
+
+        run = self.run(name)
+        assert run is not None
+        text = self.scalar(
+            "SELECT weights_next FROM iterations WHERE run_id = :r AND weights_next IS NOT NULL "
+            'ORDER BY "index" DESC LIMIT 1',
+            r=run[0],
+        )
+        return {k: float(v) for k, v in json.loads(text).items()}
+
+    def result_model(self, name: str) -> int:
+        run = self.run(name)
+        assert run is not None
+        return int(self.scalar("SELECT best_model_id FROM runs WHERE id = :r", r=run[0]))
+
+    def minsub(self, *args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            ["minsub-orch", *args, "--db", str(self.db)], check=True, text=True, capture_output=True
+        )
+
+
+def chain(*, seed: int, w0: Mapping[str, float], total: int) -> Table:
+    """A degenerate run: one PPO training under fixed weights for `total` steps (rounded up to
+    whole rollouts), checkpointed every 150,000 to 300,000 steps, as near `CHECKPOINT` as an
+    exact split allows (else about `CHECKPOINT`, the total rounded up to it)."""
+    rollouts = math.ceil(total / ROLLOUT)
+    exact = [
+        k
+        for k in range(1, rollouts + 1)
+        if rollouts % k == 0 and 150_000 <= rollouts // k * ROLLOUT <= 300_000
+    ]
+    if exact:
+        checkpoints = min(exact, key=lambda k: abs(rollouts // k * ROLLOUT - CHECKPOINT))
+    else:
+        checkpoints = max(1, round(total / CHECKPOINT))
+    per = math.ceil(rollouts / checkpoints) * ROLLOUT
+    return {
+        **COMMON,
+        "seed": seed,
+        "iterations": checkpoints,
+        "candidates": 1,
+        "min_candidates": 1,
+        "candidate_timesteps": per,
+        "initial_learner": "scratch",
+        "augmentation": False,
+        "patience": checkpoints,
+        "minsub": {"eta0": 0.0, "w0": dict(w0)},
+    }
+
+
+def _minsub(seed: int, **more: Any) -> Callable[[Campaign], Table]:
+    return lambda _c: {**COMMON, "seed": seed, **more}
+
+
+def _ppo(seed: int) -> Callable[[Campaign], Table]:
+    ones = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
+    return lambda c: chain(seed=seed, w0=ones, total=c.total_steps(f"minsub/seed={seed}"))
+
+
+def _final_weights(seed: int) -> Callable[[Campaign], Table]:
+    def config(c: Campaign) -> Table:
+        source = f"minsub/seed={seed}"
+        return chain(seed=seed, w0=c.final_weights(source), total=c.total_steps(source))
+
+    return config
+
+
+def _expert(name: str) -> Callable[[Campaign], Table]:
+    # Seed 0: the novice pool of `minsub/seed=0`, reused.
+    return lambda _c: chain(seed=0, w0=EXPERTS[name], total=EXPERT_STEPS)
+
+
+def _with_experts(seed: int) -> Callable[[Campaign], Table]:
+    def config(c: Campaign) -> Table:
+        demonstrators = []
+        for name in EXPERTS:
+            folder = c.dir / "experts" / name
+            if not (folder / "model.zip").exists():
+                model = c.result_model(f"expert/{name}")
+                c.minsub("export", str(model), "--format", "sb3", "--output", str(folder))
+            demonstrators.append(
+                {
+                    "name": f"expert-{name}",
+                    "kind": "sb3",
+                    "path": str(folder / "model.zip"),
+                    "vecnormalize": str(folder / "vecnormalize.pkl"),
+                }
+            )
+        return {**COMMON, "seed": seed, "pool": {"novices": [], "demonstrators": demonstrators}}
+
+    return config
+
+
+def steps() -> list[Step]:
+    """The campaign in priority order (module docstring)."""
+    out: list[Step] = []
+    experts = [Step(f"expert/{n}", 1, _expert(n), ("minsub/seed=0",)) for n in EXPERTS]
+    for seed in range(5):
+        out.append(Step(f"minsub/seed={seed}", 2, _minsub(seed)))
+        out.append(Step(f"ppo/seed={seed}", 1, _ppo(seed), (f"minsub/seed={seed}",)))
+        if seed < len(experts):
+            out.append(experts[seed])
+    for seed in range(3):
+        out.append(Step(f"frozen/seed={seed}", 2, _minsub(seed, minsub={"eta0": 0.0})))
+        out.append(
+            Step(f"final-weights/seed={seed}", 1, _final_weights(seed), (f"minsub/seed={seed}",))
+        )
+    for seed in range(3):
+        after = tuple(f"expert/{n}" for n in EXPERTS)
+        out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
+    return out
+
+
+def _command(c: Campaign, step: Step) -> list[str]:
+    storage = str(c.dir / "storage")
+    common = ["--workers", str(step.workers), "--db", str(c.db), "--storage", storage]
+    found = c.run(step.name)
+    if found is not None:
+        return ["minsub-orch", "resume", str(found[0]), *common]
+    config = {"name": step.name, **step.config(c)}
+    path = c.dir / "configs" / f"{step.name.replace('/', '_')}.toml"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(tomli_w.dumps(config))
+    subprocess.run(["minsub-orch", "config", "validate", str(path)], check=True)
+    return ["minsub-orch", "launch", "--config", str(path), *common]
+
+
+def drive(c: Campaign, plan: list[Step], slots: int) -> int:
+    running: dict[str, tuple[Step, subprocess.Popen[bytes]]] = {}
+    failed: set[str] = set()
+    while True:
+        for name, (_, proc) in list(running.items()):
+            if proc.poll() is not None:
+                del running[name]
+                state = c.state(name)
+                print(f"{time.strftime('%H:%M:%S')} {name}: exit {proc.returncode}, {state}")
+                if state != "done":
+                    failed.add(name)
+        free = slots - sum(s.workers for s, _ in running.values())
+        waiting = False
+        for step in plan:
+            if c.state(step.name) == "done" or step.name in running or step.name in failed:
+                continue
+            if any(c.state(a) != "done" for a in step.after):
+                if any(a in failed for a in step.after):
+                    failed.add(step.name)
+                continue
+            if step.workers > free or waiting:
+                waiting = True  # no later step jumps this one
+                continue
+            log = (c.dir / "logs" / f"{step.name.replace('/', '_')}.log").open("ab")
+            command = _command(c, step)
+            print(f"{time.strftime('%H:%M:%S')} {step.name}: {' '.join(command[:3])}")
+            running[step.name] = (step, subprocess.Popen(command, stdout=log, stderr=log))
+            free -= step.workers
+        if not running:
+            left = [s.name for s in plan if c.state(s.name) != "done"]
+            print(f"finished; not done: {left or 'none'}")
+            return 1 if left else 0
+        time.sleep(10)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--dir", type=Path, required=True, help="the campaign's folder")
+    parser.add_argument("--slots", type=int, default=2, help="trainings in flight, in all")
+    parser.add_argument("--plan", action="store_true", help="print the steps and stop")
+    args = parser.parse_args()
+    c = Campaign(args.dir)
+    plan = steps()
+    if args.plan:
+        for step in plan:
+            print(f"{step.name:24} {step.workers}  {c.state(step.name) or '-':10} {step.after}")
+        return
+    (c.dir / "logs").mkdir(exist_ok=True)
+    sys.exit(drive(c, plan, args.slots))
+
+
+if __name__ == "__main__":
+    main()
