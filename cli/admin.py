@@ -56,3 +56,24 @@ def db_upgrade(db: DbOption = None) -> None:
     with user_errors():
         before, after = upgrade_existing(db)
     console.print(f"schema {before} -> {after}" if before != after else f"schema {after}: current")
+
+
+@db_app.command("export")
+def db_export(
+    output: Annotated[Path, typer.Argument(help="The SQLite file to write (must not exist).")],
+    db: DbOption = None,
+) -> None:
+    """Copy the database into one portable SQLite file (`db/export.py`): every run, job, model,
+    episode, iteration, pool event and support set, with the views of docs/SQL.md; no run locks,
+    and no model artifacts (those are files under the storage folder, never in the database).
+    Query it with `minsub-orch sql --db OUTPUT`."""
+    from db.export import export_database
+    from db.open import open_existing
+
+    with user_errors():
+        summary = export_database(open_existing(db), output)
+    rows = sum(summary.rows.values())
+    console.print(
+        f"{output}: {rows:,} rows in {len(summary.rows)} tables, "
+        f"{summary.size_bytes / 1e6:.1f} MB (no model artifacts)"
+    )

@@ -61,6 +61,7 @@ def fail(message: str, code: int = BAD_INPUT) -> NoReturn:
 def _user_error_types() -> tuple[type[Exception], ...]:
     """The errors a user can cause. Imported when an error is being handled, not before: a
     command that only reads must not load the config model (pydantic) for a `with`."""
+    from db.export import ExportTargetExistsError
     from db.open import DatabaseMissingError, DatabaseUnavailableError
     from db.repository import RunLockedError, RunNotFoundError
     from db.schema import SchemaError
@@ -75,6 +76,7 @@ def _user_error_types() -> tuple[type[Exception], ...]:
         ClusterUnreachableError,
         DatabaseMissingError,
         DatabaseUnavailableError,
+        ExportTargetExistsError,
         FileNotFoundError,
     )
 

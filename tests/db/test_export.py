@@ -1,0 +1,73 @@
+"""`minsub-orch db export`: a finished run's database as one portable SQLite file that reads the
+same as the original (every table but the run locks, the views of docs/SQL.md)."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.app import app
+from db.models import Base
+from tests.support import drive_inline, tiny_config
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def finished_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("export")
+    db = folder / "minsub.db"
+    assert drive_inline(f"sqlite:///{db}", tiny_config(iterations=2), folder / "runs")[1] == "done"
+    return db
+
+
+def _counts(path: Path) -> dict[str, int]:
+    with sqlite3.connect(path) as conn:
+        return {
+            t.name: conn.execute(f"SELECT COUNT(*) FROM {t.name}").fetchone()[0]
+            for t in Base.metadata.sorted_tables
+        }
+
+
+def _read(*args: str) -> str:
+    result = runner.invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def test_the_export_holds_every_row_but_the_locks(finished_db: Path, tmp_path: Path) -> None:
+    out = tmp_path / "slim.db"
+    printed = _read("db", "export", str(out), "--db", str(finished_db))
+    original, copied = _counts(finished_db), _counts(out)
+    assert original["episodes"] > 0 and original["support_sets"] > 0
+    assert copied == original | {"run_locks": 0}
+    assert "no model artifacts" in printed and str(out) in printed
+    # One file: no write-ahead log beside it.
+    assert not Path(f"{out}-wal").exists()
+    with sqlite3.connect(out) as conn:
+        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "delete"
+
+
+def test_the_export_reads_like_the_original(finished_db: Path, tmp_path: Path) -> None:
+    out = tmp_path / "slim.db"
+    _read("db", "export", str(out), "--db", str(finished_db))
+    for args in (("status", "1", "--json"), ("pool", "1", "--format", "json")):
+        assert json.loads(_read(*args, "--db", str(out))) == json.loads(
+            _read(*args, "--db", str(finished_db))
+        )
+    query = "SELECT * FROM iteration_summary ORDER BY iteration"
+    assert _read("sql", query, "--db", str(out), "--format", "json") == _read(
+        "sql", query, "--db", str(finished_db), "--format", "json"
+    )
+
+
+def test_an_existing_target_is_refused(finished_db: Path, tmp_path: Path) -> None:
+    out = tmp_path / "taken.db"
+    out.write_bytes(b"mine")
+    result = runner.invoke(app, ["db", "export", str(out), "--db", str(finished_db)])
+    assert result.exit_code == 2 and "exists" in result.output
+    assert out.read_bytes() == b"mine"
