@@ -100,6 +100,10 @@ class Campaign:
         found = self.run(name)
         return None if found is None else found[1]
 
+    def rows(self, sql: str, **params: Any) -> list[Any]:
+        with self.engine.connect() as c:
+            return list(c.execute(sa.text(sql), params))
+
     def scalar(self, sql: str, **params: Any) -> Any:
         with self.engine.connect() as c:
             return c.execute(sa.text(sql), params).scalar_one()
@@ -108,13 +112,16 @@ class Campaign:
         """A done run's environment steps: its trainings (pool and candidates), reused or not."""
         run = self.run(name)
         assert run is not None
-        return int(
-            self.scalar(
-                "SELECT SUM(m.timesteps) FROM jobs j JOIN models m ON m.id = j.model_id "
-                "WHERE j.run_id = :r AND j.kind IN ('pool', 'candidate') AND j.state = 'done'",
+        steps = {
+            kind: int(n)
+            for kind, n in self.rows(
+                "SELECT j.kind, SUM(m.timesteps) FROM jobs j JOIN models m ON m.id = j.model_id "
+                "WHERE j.run_id = :r AND j.state = 'done' GROUP BY j.kind",
                 r=run[0],
             )
-        )
+        }
+        assert steps.get("pool_init") and steps.get("candidate"), (name, steps)
+        return steps["pool_init"] + steps["candidate"]
 
     def final_weights(self, name: str) -> dict[str, float]:
         import json
@@ -241,6 +248,8 @@ def _command(c: Campaign, step: Step) -> list[str]:
     path = c.dir / "configs" / f"{step.name.replace('/', '_')}.toml"
     path.parent.mkdir(exist_ok=True)
     path.write_text(tomli_w.dumps(config))
+    budget = config.get("iterations", "preset"), config.get("candidate_timesteps", "preset")
+    print(f"{step.name}: {budget[0]} iterations x {budget[1]} steps per candidate")
     subprocess.run(["minsub-orch", "config", "validate", str(path)], check=True)
     return ["minsub-orch", "launch", "--config", str(path), *common]
 
