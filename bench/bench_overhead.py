@@ -15,12 +15,48 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from typing import NamedTuple
 
-from sqlalchemy import select
+from sqlalchemy import Connection, select
 
 from db.engine import make_readonly_engine
 from db.models import Iteration, Job
 from db.states import IterationState, JobKind, JobState
+
+
+class IterationTime(NamedTuple):
+    index: int
+    wall: float
+    """from its jobs' scheduling (the previous update's commit) to its own update's commit"""
+    busy: float | None
+    """its tasks' in-worker seconds, summed; None when every candidate was reused"""
+
+    def ratio(self, workers: int) -> float | None:
+        """wall / (busy / workers): 1.0 when orchestration costs nothing."""
+        return None if self.busy is None else self.wall / (self.busy / workers)
+
+
+def iteration_times(conn: Connection, run_id: int) -> list[IterationTime]:
+    """Each updated iteration of `run_id`, in order."""
+    times = []
+    iterations = conn.execute(
+        select(Iteration.index, Iteration.created_at, Iteration.updated_at)
+        .where(Iteration.run_id == run_id, Iteration.state == IterationState.UPDATED)
+        .order_by(Iteration.index)
+    ).all()
+    for index, created, updated in iterations:
+        tasks = conn.execute(
+            select(Job.train_seconds, Job.eval_seconds).where(
+                Job.run_id == run_id,
+                Job.kind == JobKind.CANDIDATE,
+                Job.iteration == index,
+                Job.state == JobState.DONE,
+                Job.reused_job_id.is_(None),
+            )
+        ).all()
+        busy = sum(t + e for t, e in tasks) if tasks else None
+        times.append(IterationTime(index, (updated - created).total_seconds(), busy))
+    return times
 
 
 def main() -> None:
@@ -30,33 +66,18 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     engine = make_readonly_engine(args.db)
-    ratios = []
     with engine.connect() as conn:
-        iterations = conn.execute(
-            select(Iteration.index, Iteration.created_at, Iteration.updated_at)
-            .where(Iteration.run_id == args.run, Iteration.state == IterationState.UPDATED)
-            .order_by(Iteration.index)
-        ).all()
-        print("| iteration | wall s | sum of task s | ratio |")
-        print("|--:|--:|--:|--:|")
-        for index, created, updated in iterations:
-            tasks = conn.execute(
-                select(Job.train_seconds, Job.eval_seconds).where(
-                    Job.run_id == args.run,
-                    Job.kind == JobKind.CANDIDATE,
-                    Job.iteration == index,
-                    Job.state == JobState.DONE,
-                    Job.reused_job_id.is_(None),
-                )
-            ).all()
-            if not tasks:
-                print(f"| {index} | reused | | |")
-                continue
-            busy = sum(t + e for t, e in tasks)
-            wall = (updated - created).total_seconds()
-            ratio = wall / (busy / args.workers)
-            ratios.append(ratio)
-            print(f"| {index} | {wall:.1f} | {busy:.1f} | {ratio:.3f} |")
+        times = iteration_times(conn, args.run)
+    print("| iteration | wall s | sum of task s | ratio |")
+    print("|--:|--:|--:|--:|")
+    ratios = []
+    for it in times:
+        ratio = it.ratio(args.workers)
+        if it.busy is None or ratio is None:
+            print(f"| {it.index} | reused | | |")
+            continue
+        ratios.append(ratio)
+        print(f"| {it.index} | {it.wall:.1f} | {it.busy:.1f} | {ratio:.3f} |")
     print(f"\nmedian ratio {statistics.median(ratios):.3f} over {len(ratios)} iterations")
 
 

@@ -4,7 +4,8 @@ Builds a run whose working set D holds `--models` models x `--episodes` evaluati
 trajectory demonstrations (100 x 1,000 = 100,000 by default, synthetic costs), with one
 iteration whose candidates are done, then times `Coordinator._apply_update`: reading the pool's
 episodes, computing the features, the MinSub update, augmentation, writing the iteration, its
-support vectors, pool events and the next iteration's jobs, in one transaction.
+support vectors, pool events and the next iteration's jobs, in one transaction. The episodes are
+stored as a finished job's are (`jobs.episode_rows`, `repository.add_episodes`).
 
     python bench/bench_update.py [--models 100] [--episodes 1000] [--repeats 3]
 """
@@ -27,6 +28,8 @@ from db.schema import upgrade
 from db.states import JobKind, JobState, ModelOrigin, PoolEventKind, RunState
 from orchestrator.config import build_config
 from orchestrator.coordinator import Coordinator, create_run
+from orchestrator.jobs import episode_rows
+from workers.rollout import EpisodeRecord
 
 COMPONENTS = ("approach", "time", "effort", "precision", "out")
 
@@ -63,23 +66,19 @@ def build(url: str, models: int, episodes: int, rng: np.random.Generator) -> int
             s.add(m)
             s.flush()
             costs = rng.gamma(2.0, 1.0, size=(episodes, len(COMPONENTS)))
-            add_episodes(
-                s,
-                [
-                    {
-                        "model_id": m.id,
-                        "env_id": config.env_id,
-                        "seed": i,
-                        "seed_index": i,
-                        "length": 100,
-                        "horizon": 100,
-                        "env_return": float(-c.sum()),
-                        "outcome": "time_limit",
-                        "costs": dict(zip(COMPONENTS, map(float, c), strict=True)),
-                    }
-                    for i, c in enumerate(costs)
-                ],
-            )
+            records = [
+                EpisodeRecord(
+                    env_id=config.env_id,
+                    seed=i,
+                    length=100,
+                    env_return=float(-c.sum()),
+                    costs=dict(zip(COMPONENTS, map(float, c), strict=True)),
+                    outcome="time_limit",
+                    horizon=100,
+                )
+                for i, c in enumerate(costs)
+            ]
+            add_episodes(s, episode_rows(m.id, records, range(episodes)))
             return m.id
 
         for rank in range(models):
@@ -120,33 +119,42 @@ class Quiet:
     workers = 1
 
 
+def timed_update(url: str, run_id: int, storage: Path, *, warm: bool) -> tuple[float, float]:
+    """Wall and CPU seconds (this process's) of one `_apply_update` of iteration 0 by a new
+    coordinator: one that has just started (cold: it reads the whole pool), or, `warm`, one
+    that has run earlier iterations of this pool (its features cached: it reads the new
+    candidates only)."""
+    engine = make_engine(url)
+    coordinator = Coordinator(
+        engine,
+        run_id,
+        storage_root=storage,
+        dispatcher=Quiet(),  # type: ignore[arg-type]
+    )
+    if warm:
+        with session_scope(engine) as session:
+            pool = select(Model.id).where(Model.origin == ModelOrigin.POOL)
+            coordinator.features.normalised(session, list(session.scalars(pool)))
+    start, cpu = time.perf_counter(), time.process_time()
+    with session_scope(engine) as session:
+        coordinator._apply_update(session, 0)
+    return time.perf_counter() - start, time.process_time() - cpu
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", type=int, default=100)
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    times: dict[str, list[float]] = {"cold": [], "warm": []}
+    times: dict[str, list[tuple[float, float]]] = {"cold": [], "warm": []}
     for repeat in range(args.repeats):
         for cache in ("cold", "warm"):
             with tempfile.TemporaryDirectory() as folder:
                 url = f"sqlite:///{Path(folder) / 'bench.db'}"
                 run_id = build(url, args.models, args.episodes, np.random.default_rng(repeat))
-                engine = make_engine(url)
-                coordinator = Coordinator(
-                    engine,
-                    run_id,
-                    storage_root=Path(folder),
-                    dispatcher=Quiet(),  # type: ignore[arg-type]
-                )
-                if cache == "warm":  # a coordinator that has run earlier iterations of this pool
-                    with session_scope(engine) as session:
-                        coordinator._features(session, list(session.scalars(select(Model.id))))
-                start = time.perf_counter()
-                with session_scope(engine) as session:
-                    coordinator._apply_update(session, 0)
-                times[cache].append(time.perf_counter() - start)
-                with session_scope(engine) as session:
+                times[cache].append(timed_update(url, run_id, Path(folder), warm=cache == "warm"))
+                with session_scope(make_engine(url)) as session:
                     it = get_iteration(session, run_id, 0)
                     svs = sum((it.support_counts or {}).values())
     n = args.models * args.episodes
@@ -159,10 +167,11 @@ def main() -> None:
         ("cold", "a resumed coordinator (reads the pool)"),
         ("warm", "a running coordinator (pool features cached)"),
     ):
-        runs = ", ".join(f"{t:.3f}" for t in times[cache])
+        wall, cpu = zip(*times[cache], strict=True)
         print(
-            f"update incl. writing the iteration, {label}: "
-            f"median {statistics.median(times[cache]):.3f} s (runs: {runs})"
+            f"update incl. writing the iteration, {label}: median {statistics.median(wall):.3f}"
+            f" s wall (runs: {', '.join(f'{t:.3f}' for t in wall)}), "
+            f"{statistics.median(cpu):.3f} s CPU (runs: {', '.join(f'{t:.3f}' for t in cpu)})"
         )
 
 

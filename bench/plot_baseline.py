@@ -29,7 +29,7 @@ from sqlalchemy import func, select
 from db import repository as repo
 from db.engine import make_readonly_engine, session_scope
 from db.models import Iteration, Job, Model, Run
-from db.repository import EpisodeTable
+from db.repository import EpisodeTable, cost_matrix
 from db.states import IterationState, ModelOrigin
 from minsub_core import dominance, dominance_per_feature
 from orchestrator.config import ExperimentConfig
@@ -42,6 +42,7 @@ HORIZON = 1600  # BipedalWalker-v3's time limit
 def as_table(point: dict[str, Any]) -> EpisodeTable:
     """The episodes of one plain-PPO evaluation, as the run's episodes are read."""
     n = len(point["lengths"])
+    components, costs = cost_matrix(point["episode_costs"])
     return EpisodeTable(
         model_ids=np.zeros(n, dtype=np.int64),
         seed_index=np.arange(n, dtype=np.int64),
@@ -49,7 +50,8 @@ def as_table(point: dict[str, Any]) -> EpisodeTable:
         horizons=np.full(n, HORIZON, dtype=np.int64),
         failed=np.array([o == "failure" for o in point["outcomes"]], dtype=bool),
         returns=np.full(n, point["return_mean"]),
-        costs=point["episode_costs"],
+        components=components,
+        costs=costs,
     )
 
 

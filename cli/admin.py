@@ -66,12 +66,13 @@ def db_export(
     """Copy the database into one portable SQLite file (`db/export.py`): every run, job, model,
     episode, iteration, pool event and support set, with the views of docs/SQL.md; no run locks,
     and no model artifacts (those are files under the storage folder, never in the database).
-    Query it with `minsub-orch sql --db OUTPUT`."""
+    A database of an older schema is copied as it is and the copy upgraded; the source is never
+    written. Query the copy with `minsub-orch sql --db OUTPUT`."""
     from db.export import export_database
-    from db.open import open_existing
+    from db.open import open_as_it_is
 
     with user_errors():
-        summary = export_database(open_existing(db), output)
+        summary = export_database(open_as_it_is(db), output)
     rows = sum(summary.rows.values())
     console.print(
         f"{output}: {rows:,} rows in {len(summary.rows)} tables, "

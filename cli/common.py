@@ -12,6 +12,7 @@ import typer
 from cli.console import errors
 from db.engine import DB_ENV, DEFAULT_DB_URL
 from orchestrator.artifacts import DEFAULT_STORAGE, STORAGE_ENV
+from orchestrator.tracking import TRACKER_NAMES
 
 BAD_INPUT = 2
 """The exit code of every error a user can cause (bad input, a missing run, a locked run)."""
@@ -45,6 +46,26 @@ AddressOption = Annotated[
         "--address",
         envvar="RAY_ADDRESS",
         help="An existing Ray cluster (host:port); default: a local Ray.",
+    ),
+]
+
+
+def _tracker_names(values: list[str] | None) -> list[str]:
+    for value in values or []:
+        if value not in TRACKER_NAMES:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(TRACKER_NAMES)}")
+    return values or []
+
+
+TrackerOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--tracker",
+        metavar="|".join(TRACKER_NAMES),
+        callback=_tracker_names,
+        help="Also log the run there (repeatable; adds to the config's `trackers`): TensorBoard "
+        "under the run's storage folder, MLflow at $MLFLOW_TRACKING_URI (default: "
+        "<storage>/mlflow.db).",
     ),
 ]
 

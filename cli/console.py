@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict
 from typing import Any
 
 from rich.console import Console
@@ -18,7 +18,9 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from db.states import RunState
 from orchestrator.progress import IterationSummary
+from orchestrator.reports import report_text
 
 console = Console(log_path=False)
 errors = Console(stderr=True, log_path=False)
@@ -77,7 +79,6 @@ class RichReporter:
             "run: pool initialisation", total=iterations, kind="run"
         )
         self.jobs: dict[int, TaskID] = {}
-        self.started = time.monotonic()
 
     def __enter__(self) -> RichReporter:
         self.progress.start()
@@ -85,6 +86,9 @@ class RichReporter:
 
     def __exit__(self, *exc: object) -> None:
         self.progress.stop()
+
+    def started(self, past: Sequence[IterationSummary]) -> None:
+        self.progress.update(self.run_task, completed=len(past))
 
     def stage(self, text: str, *, jobs: int) -> None:
         self.progress.update(self.run_task, description=f"run: {text}")
@@ -120,6 +124,12 @@ class RichReporter:
             "follows when its evaluation is done)"
         )
         self.console.print(per_feature_table("", rows, summary.weights))
+
+    def reported(self, summary: IterationSummary) -> None:
+        self.console.log(report_text(summary.index, asdict(summary)))
+
+    def finished(self, state: RunState, result: Mapping[str, Any] | None) -> None:
+        pass  # the command prints the run's summary and result once `drive` returns
 
     def log(self, text: str) -> None:
         self.console.log(text)

@@ -1,8 +1,9 @@
 """`minsub-orch plot`: features and return per iteration, seeds as bands, and gamma (the
-proposal's Figures 6 and 7)."""
+proposal's Figures 6 and 7); with `--pareto`, the learners against R on each pair of features."""
 
 from __future__ import annotations
 
+from itertools import combinations
 from pathlib import Path
 from typing import Any
 
@@ -11,78 +12,198 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from orchestrator.reports import updated_iterations
 
+REFERENCE_LABEL = "reference pool R"
+LEARNER_LABEL = "chosen learner (t = iteration)"
+BEATS_R_LABEL = "beats every member of R on both"
+COST_AXIS = "normalised cost (lower is better)"
+PARETO_COLUMNS = 3
+"""Panels per row of `--pareto` (F = 3: one row; 4 features: two rows of three)."""
 
-def plot_run(
+
+def save_figure(fig: Figure, path: Path) -> None:
+    """Write `fig` to `path` (a PNG for a `.png` suffix) and free it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_figure(
     status: dict[str, Any],
     candidates: list[dict[str, Any]],
-    path: Path,
     *,
     reference: list[dict[str, Any]] | None = None,
-) -> None:
-    """One panel per feature, one for the env return, one for gamma; x = iteration.
+) -> Figure:
+    """One panel per feature, one for the env return, one per extra evaluation env (its return),
+    one for gamma; x = iteration.
 
     The line is the chosen learner; the band spans all of the iteration's candidates (seeds);
     dotted grey lines are the reference pool R (`reference`: `reports.pool_at(..., -1)` rows),
     the novices gamma counts the learner against. Features are in normalised cost units (lower
-    is better). Everything is on the selection episodes except the red lines: the chosen
-    learner's gamma and return on the held-out report episodes (ALGORITHM.md section 7.1).
+    is better). Everything is on the selection episodes except the red lines (the chosen
+    learner's gamma and return on the held-out report episodes, ALGORITHM.md section 7.1) and
+    R's lines on an extra env (on their report episodes, where stored: `status`'s `extra_envs`).
     """
     features: list[str] = status["features"]
+    extra_envs: list[str] = status.get("extra_eval_envs", [])
     done = updated_iterations(status)
     if not done:
         raise ValueError(f"run {status['id']} has no finished iteration to plot yet")
     xs = np.array([it["index"] for it in done])
-    panels = [*features, "return", "gamma"]
+    panels = [*features, "return", *extra_envs, "gamma"]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.2), squeeze=False)
     for ax, panel in zip(axes[0], panels, strict=True):
         if panel == "gamma":
-            ax.plot(xs, [it["gamma"] for it in done], "o-", label="selection episodes")
-            ax.plot(xs, [it["gamma_exact"] for it in done], "s--", alpha=0.6, label="sel., exact")
-            held_out = [it["report_gamma"] for it in done]
-            if any(g is not None for g in held_out):
-                ax.plot(
-                    xs,
-                    [np.nan if g is None else g for g in held_out],
-                    "D-",
-                    color="tab:red",
-                    label="held-out report",
-                )
-            ax.set_ylim(-0.05, 1.05)
-            ax.legend(fontsize=7)
+            _gamma_panel(ax, xs, done)
+        elif panel in extra_envs:
+            _extra_env_panel(ax, panel, xs, done, status["pool"])
         else:
-            per_it: dict[int, list[float]] = {}
-            for c in candidates:
-                value = c["return"] if panel == "return" else (c["features"] or {}).get(panel)
-                if value is not None:
-                    per_it.setdefault(c["iteration"], []).append(value)
-            chosen = [
-                it["chosen_return"] if panel == "return" else it["learner_features"][panel]
-                for it in done
-            ]
-            lo = [min(per_it.get(x, [np.nan])) for x in xs]
-            hi = [max(per_it.get(x, [np.nan])) for x in xs]
-            ax.fill_between(xs, lo, hi, alpha=0.25, label="candidates")
-            ax.plot(xs, chosen, "o-", label="chosen learner")
-            if panel == "return" and any(it["report_return_mean"] is not None for it in done):
-                held_out = [
-                    np.nan if it["report_return_mean"] is None else it["report_return_mean"]
-                    for it in done
-                ]
-                ax.plot(xs, held_out, "D-", color="tab:red", label="chosen, held-out")
-            for i, novice in enumerate(reference or []):
-                value = novice["return"] if panel == "return" else novice["features"][panel]
-                ax.axhline(
-                    value, color="grey", ls=":", lw=1, label="reference pool R" if i == 0 else None
-                )
-            ax.legend(fontsize=7)
-        ax.set_title(panel if panel in ("return", "gamma") else f"{panel} (cost / s)")
+            _per_iteration_panel(ax, panel, xs, done, candidates, reference or [])
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
     fig.suptitle(f"run {status['id']} ({status['env_id']})")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
+
+
+def _gamma_panel(ax: Axes, xs: np.ndarray, done: list[dict[str, Any]]) -> None:
+    ax.plot(xs, [it["gamma"] for it in done], "o-", label="selection episodes")
+    ax.plot(xs, [it["gamma_exact"] for it in done], "s--", alpha=0.6, label="sel., exact")
+    held_out = [it["report_gamma"] for it in done]
+    if any(g is not None for g in held_out):
+        ax.plot(xs, _or_nan(held_out), "D-", color="tab:red", label="held-out report")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=7)
+    ax.set_title("gamma")
+
+
+def _per_iteration_panel(
+    ax: Axes,
+    panel: str,
+    xs: np.ndarray,
+    done: list[dict[str, Any]],
+    candidates: list[dict[str, Any]],
+    reference: list[dict[str, Any]],
+) -> None:
+    """A feature (`panel`) or the env return: candidates' band, chosen learner, R's lines."""
+    per_it: dict[int, list[float]] = {}
+    for c in candidates:
+        value = c["return"] if panel == "return" else (c["features"] or {}).get(panel)
+        if value is not None:
+            per_it.setdefault(c["iteration"], []).append(value)
+    chosen = [
+        it["chosen_return"] if panel == "return" else it["learner_features"][panel] for it in done
+    ]
+    lo = [min(per_it.get(x, [np.nan])) for x in xs]
+    hi = [max(per_it.get(x, [np.nan])) for x in xs]
+    ax.fill_between(xs, lo, hi, alpha=0.25, label="candidates")
+    ax.plot(xs, chosen, "o-", label="chosen learner")
+    if panel == "return" and any(it["report_return_mean"] is not None for it in done):
+        held_out = _or_nan([it["report_return_mean"] for it in done])
+        ax.plot(xs, held_out, "D-", color="tab:red", label="chosen, held-out")
+    for i, novice in enumerate(reference):
+        value = novice["return"] if panel == "return" else novice["features"][panel]
+        ax.axhline(value, color="grey", ls=":", lw=1, label=REFERENCE_LABEL if i == 0 else None)
+    ax.legend(fontsize=7)
+    ax.set_title(panel if panel == "return" else f"{panel} (cost / s)")
+
+
+def _extra_env_panel(
+    ax: Axes, env_id: str, xs: np.ndarray, done: list[dict[str, Any]], pool: list[dict[str, Any]]
+) -> None:
+    """The chosen learner's return on extra env `env_id` (its selection episodes there), R's
+    members as dotted lines (their report episodes where stored, named in the legend)."""
+    chosen = _or_nan([it["extra_envs"][env_id]["return_mean"] for it in done])
+    ax.plot(xs, chosen, "o-", label="chosen learner")
+    figures = [m["extra_envs"][env_id] for m in pool if m["extra_envs"]]
+    figures = [f for f in figures if f["return_mean"] is not None]
+    on = {"held-out" if f["purpose"] == "report" else "sel." for f in figures}
+    for i, member in enumerate(figures):
+        label = f"{REFERENCE_LABEL} ({', '.join(sorted(on))})" if i == 0 else None
+        ax.axhline(member["return_mean"], color="grey", ls=":", lw=1, label=label)
+    ax.legend(fontsize=7)
+    ax.set_title(f"return on {env_id}", fontsize=9)
+
+
+def _or_nan(values: list[float | None]) -> list[float]:
+    return [np.nan if v is None else v for v in values]
+
+
+def pareto_figure(points: dict[str, Any]) -> Figure:
+    """One panel per pair of features in F (`reports.pareto_points`): R's members and each
+    iteration's chosen learner (coloured and labelled by iteration, joined in order; the
+    result ringed) as mean normalised costs, lower-left is better.
+
+    The shaded rectangle is where a learner beats every member of R on both features at once:
+    below R's lowest cost on each axis, plus gamma's tolerance `tol`. It answers the paper's
+    question (is the learner uniformly better than the demonstrators?) by whether the learner's
+    point lies in it; a member of R in the learner's upper-right quadrant is one it dominates on
+    that pair (gamma needs it on every feature at once).
+    """
+    features: list[str] = points["features"]
+    if len(features) < 2:
+        raise ValueError(
+            f"--pareto plots pairs of features: run {points['run']} has one ({features[0]})"
+        )
+    learners, reference = points["learners"], points["reference"]
+    if not learners:
+        raise ValueError(f"run {points['run']} has no finished iteration to plot yet")
+    pairs = list(combinations(features, 2))
+    columns = min(len(pairs), PARETO_COLUMNS)
+    rows = -(-len(pairs) // columns)
+    fig, grid = plt.subplots(rows, columns, figsize=(4.4 * columns, 4.4 * rows), squeeze=False)
+    for unused in grid.flat[len(pairs) :]:
+        fig.delaxes(unused)
+    axes = list(grid.flat[: len(pairs)])
+    on = "held-out report" if points["episodes"] == "report" else "selection"
+    iterations = np.array([p["iteration"] for p in learners])
+    colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, len(learners)))
+    for ax, pair in zip(axes, pairs, strict=True):
+        ours = np.array([[p["features"][f] for f in pair] for p in learners])
+        theirs = np.array([[m["features"][f] for f in pair] for m in reference])
+        low, high = np.vstack([ours, theirs]).min(axis=0), np.vstack([ours, theirs]).max(axis=0)
+        pad = 0.1 * np.where(high > low, high - low, 1.0)
+        start = low - pad
+        corner = theirs.min(axis=0) + points["tol"]
+        ax.add_patch(
+            Rectangle(
+                tuple(start),
+                *(corner - start),
+                color="tab:green",
+                alpha=0.15,
+                lw=0,
+                zorder=0,
+                label=BEATS_R_LABEL,
+            )
+        )
+        ax.scatter(*theirs.T, marker="s", color="black", zorder=3, label=REFERENCE_LABEL)
+        for member, (x, y) in zip(reference, theirs, strict=True):
+            name = member["name"] or f"member {member['rank']}"
+            ax.annotate(name, (x, y), xytext=(4, -9), textcoords="offset points", fontsize=7)
+        ax.plot(*ours.T, "-", color="grey", lw=0.8, zorder=1)
+        ax.scatter(*ours.T, c=colours, zorder=4, label=LEARNER_LABEL)
+        for t, (x, y) in zip(iterations, ours, strict=True):
+            ax.annotate(f"t={t}", (x, y), xytext=(4, 4), textcoords="offset points", fontsize=7)
+        best = [i for i, p in enumerate(learners) if p["model"] == points["best_model"]]
+        if best:
+            ring = {"s": 180, "facecolors": "none", "edgecolors": "tab:red", "zorder": 5}
+            ax.scatter(*ours[best].T, **ring, label="result (best so far)")
+        ax.set_xlim(start[0], high[0] + pad[0])
+        ax.set_ylim(start[1], high[1] + pad[1])
+        ax.set_xlabel(f"{pair[0]}: {COST_AXIS}")
+        ax.set_ylabel(f"{pair[1]}: {COST_AXIS}")
+        ax.set_title(f"{pair[0]} against {pair[1]}", fontsize=10)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.suptitle(
+        f"run {points['run']} ({points['env_id']}): each iteration's learner against R, "
+        f"mean over {points['episode_count']} {on} episodes (the same seeds for all)"
+    )
+    fig.tight_layout(rect=(0.0, 0.07 / rows, 1.0, 1.0))
+    return fig

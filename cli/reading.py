@@ -79,8 +79,38 @@ def status(
         "no decision reads (ALGORITHM.md 7.1). Per feature: w_t / alpha_t / |SV_k|"
     )
     print_table("iterations", rows)
+    for env_id in data.get("extra_eval_envs", []):
+        print_table(f"on extra evaluation env {env_id}", _extra_env_rows(data, env_id))
     if data["result"]:
         console.print(result_text(data["result"]))
+
+
+def _extra_env_rows(data: dict[str, Any], env_id: str) -> list[dict[str, Any]]:
+    """`status RUN`'s table of one extra env: each iteration's chosen learner, R's members and
+    the result, with the episodes their figures are over (sel.: selection; held-out: report)."""
+    models = [
+        (f"iteration {it['index']}", it["chosen_model"], it["extra_envs"])
+        for it in data["iterations"]
+    ]
+    models += [(f"R: {m['name']}", m["model"], m["extra_envs"]) for m in data["pool"]]
+    if data["result"]:
+        models.append(("result", data["result"]["model"], data["result"]["extra_envs"]))
+    on = {"selection": "sel.", "report": "held-out", None: ""}
+    rows = []
+    for who, model, envs in models:
+        if envs is None:  # an iteration not updated yet, a novice not trained yet
+            continue
+        figures = envs[env_id]
+        rows.append(
+            {
+                "model of": who,
+                "model": model,
+                "episodes": f"{figures['episodes']} {on[figures['purpose']]}".strip(),
+                "return": figures["return_mean"],
+                "fall rate": figures["fall_rate"],
+            }
+        )
+    return rows
 
 
 def pool(
@@ -152,20 +182,36 @@ def sql(
 def plot(
     run_id: int,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
+    pareto: Annotated[
+        bool,
+        typer.Option(
+            "--pareto",
+            help="Instead: each iteration's learner against R on every pair of features "
+            "(normalised costs; shaded: where a learner beats every member of R on both).",
+        ),
+    ] = False,
     db: DbOption = None,
 ) -> None:
-    """Features and return per iteration (seeds as bands, novices as dotted lines) and gamma."""
-    from cli.plots import plot_run
-    from orchestrator.reports import candidate_features, pool_at, run_status
+    """Features and return per iteration (seeds as bands, novices as dotted lines), the return
+    on each extra evaluation env, and gamma; or with `--pareto` the learners against R."""
+    from cli.plots import pareto_figure, run_figure, save_figure
+    from orchestrator.reports import candidate_features, pareto_points, pool_at, run_status
 
     with user_errors():
         engine = open_existing(db)
         with session_scope(engine) as session:
-            status_ = run_status(session, run_id)
-            candidates = candidate_features(session, run_id)
-            reference = pool_at(session, run_id, -1)
+            if pareto:
+                points = pareto_points(session, run_id)
+            else:
+                status_ = run_status(session, run_id)
+                candidates = candidate_features(session, run_id)
+                reference = pool_at(session, run_id, -1)
     try:
-        plot_run(status_, candidates, output, reference=reference)
+        if pareto:
+            figure = pareto_figure(points)
+        else:
+            figure = run_figure(status_, candidates, reference=reference)
     except ValueError as err:
         fail(str(err))
+    save_figure(figure, output)
     console.print(f"wrote {output}")

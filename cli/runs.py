@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import signal
 import sys
+from collections.abc import Sequence
 from contextlib import nullcontext, redirect_stdout
+from functools import partial
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from sqlalchemy import Engine
+from sqlalchemy import Engine, exc
 
 from cli.common import (
     AddressOption,
     DbOption,
     StorageOption,
+    TrackerOption,
     WorkersOption,
     fail,
     user_errors,
@@ -26,6 +29,14 @@ from db.open import open_existing, open_writable
 from db.repository import get_run
 from db.states import RunState
 
+if TYPE_CHECKING:
+    from orchestrator.tracking import TrackedRun
+
+DATABASE_FAILED = 75
+"""The exit code when the database fails under a run (a server gone, disk full, locked past the
+busy timeout): what it stored is kept, and `resume` continues once it works (sysexits'
+EX_TEMPFAIL)."""
+
 
 def _drive(
     engine: Engine,
@@ -35,35 +46,54 @@ def _drive(
     address: str | None,
     storage: Path | None,
     db: str | None,
+    trackers: Sequence[str] = (),
 ) -> None:
-    """Drive run `run_id` to its end with progress bars, then print its one-line summary; exit 1
-    if it failed, 130 on Ctrl-C or SIGTERM (after saying how to resume)."""
+    """Drive run `run_id` to its end with progress bars, and log it to the config's trackers and
+    `trackers`; then print its one-line summary; exit 1 if it failed, 130 on Ctrl-C or SIGTERM,
+    `DATABASE_FAILED` when the database fails (both after saying how to resume)."""
     from cli.console import RichReporter
     from orchestrator.artifacts import storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
     from orchestrator.reports import result_text, run_status, run_summary
+    from orchestrator.tracking import Tracked, TrackedRun, check_trackers, open_trackers
 
+    root = storage_root(storage)
+    run = TrackedRun.of(engine, run_id, root)
+    names = list(dict.fromkeys([*run.config.get("trackers", []), *trackers]))
     with user_errors():
+        check_trackers(names)
         dispatcher = RayDispatcher(workers=workers, address=address)
-    with session_scope(engine) as session:
-        iterations = int(get_run(session, run_id).config["iterations"])
     # `docker stop` and batch schedulers send SIGTERM: stop as cleanly as on Ctrl-C.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    again = f"minsub-orch resume {run_id}" + (f" --db {db}" if db else "")
     try:
-        with RichReporter(iterations=iterations) as reporter, user_errors():
+        with (
+            RichReporter(iterations=int(run.config["iterations"])) as bars,
+            Tracked(
+                bars, open_trackers(names, run, artifacts=partial(_pictures, engine, run))
+            ) as reporter,
+            user_errors(),
+        ):
             coordinator = Coordinator(
                 engine,
                 run_id,
-                storage_root=storage_root(storage),
+                storage_root=root,
                 dispatcher=dispatcher,
                 reporter=reporter,
+                tensorboard="tensorboard" in names,
             )
             state = coordinator.drive()
     except KeyboardInterrupt:
-        again = f"minsub-orch resume {run_id}" + (f" --db {db}" if db else "")
         errors.print(f"\ninterrupted: finished trainings are stored; continue with\n  {again}")
         raise typer.Exit(130) from None
+    except exc.OperationalError as err:
+        reason = str(err.orig).strip().splitlines()[0]
+        fail(
+            f"run {run_id} stopped: the database failed ({reason}); what it stored is kept: "
+            f"once it works again, continue with `{again}`",
+            code=DATABASE_FAILED,
+        )
     with session_scope(engine) as session:
         status = run_status(session, run_id)
     if state == RunState.FAILED:
@@ -86,6 +116,23 @@ def _drive(
     )
 
 
+def _pictures(engine: Engine, run: TrackedRun) -> list[Path]:
+    """What the MLflow tracker stores with a done run: the `plot` figure and a GIF of the best
+    model's rollout (seed 0), written into the run's storage folder."""
+    from cli.plots import run_figure, save_figure
+    from orchestrator.reports import candidate_features, pool_at, run_status
+    from orchestrator.standalone import render_model
+
+    plot, gif = run.folder / "plot.png", run.folder / "best.gif"
+    with session_scope(engine) as session:
+        status = run_status(session, run.run_id)
+        candidates = candidate_features(session, run.run_id)
+        reference = pool_at(session, run.run_id, -1)
+    save_figure(run_figure(status, candidates, reference=reference), plot)
+    render_model(engine, status["best_model"], gif)
+    return [plot, gif]
+
+
 def launch(
     config: Annotated[Path | None, typer.Option("--config", help="A TOML config file.")] = None,
     preset: Annotated[
@@ -99,6 +146,7 @@ def launch(
         list[str] | None,
         typer.Option("--set", help="Override a config field: key=value (repeatable)."),
     ] = None,
+    tracker: TrackerOption = None,
 ) -> None:
     """Create a run and drive it to the end, with progress bars; prints the run id first.
 
@@ -107,9 +155,13 @@ def launch(
     from orchestrator.cluster import check_address
     from orchestrator.config import load_config, parse_sets
     from orchestrator.coordinator import create_run
+    from orchestrator.tracking import check_trackers
 
     with user_errors():
         experiment, _ = load_config(preset=preset, file=config, overrides=parse_sets(set_ or []))
+        trackers = list(dict.fromkeys([*experiment.trackers, *(tracker or [])]))
+        experiment = experiment.model_copy(update={"trackers": trackers})
+        check_trackers(experiment.trackers)
         if address:
             check_address(address)
         engine = open_writable(db)
@@ -128,11 +180,16 @@ def resume(
     address: AddressOption = None,
     db: DbOption = None,
     storage: StorageOption = None,
+    tracker: TrackerOption = None,
 ) -> None:
-    """Continue an interrupted, crashed or failed run from the database."""
+    """Continue an interrupted, crashed or failed run from the database (its trackers continue
+    their own runs; `--tracker` adds one for this drive, which logs the iterations done before
+    too)."""
     from orchestrator.cluster import check_address
+    from orchestrator.tracking import check_trackers
 
     with user_errors():
+        check_trackers(tracker or [])
         if address:
             check_address(address)
         engine = open_existing(db, upgrade_schema=True)
@@ -142,7 +199,15 @@ def resume(
         console.print(f"run {run_id} is already done")
         return
     console.print(f"resuming run [bold]{run_id}[/] (was {state})")
-    _drive(engine, run_id, workers=workers, address=address, storage=storage, db=db)
+    _drive(
+        engine,
+        run_id,
+        workers=workers,
+        address=address,
+        storage=storage,
+        db=db,
+        trackers=tracker or [],
+    )
 
 
 def sweep(
@@ -151,21 +216,53 @@ def sweep(
     db: DbOption = None,
     storage: StorageOption = None,
     output: FormatOption = OutputFormat.TABLE,
+    tracker: TrackerOption = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force",
+            help="Run the points whose run was created with another config than the file now "
+            "gives them: each such run is left as it is, and the point gets a new run of the "
+            "same name, which the sweep follows from then on (with reuse_trainings it takes the "
+            "old run's trainings where they are the same). Without it, such points stop the "
+            "sweep before anything runs (exit 2). Trackers do not count as a change.",
+        ),
+    ] = False,
 ) -> None:
     """A grid of experiments on Ray Tune, each trial one run in the same database; running the
     same file again resumes it. Prints a summary table at the end.
 
-    The summary has one row per point; with `--format json` or `csv` it is all that goes to
-    standard output (the progress goes to standard error)."""
+    Each trial reports every updated iteration to Tune (`tune.report`), so Tune's loggers and
+    schedulers see the run's progress; `--tracker` logs each run as `launch` does and adds
+    Tune's own logger of the trials' results (TensorBoard, MLflow). The summary has one row per
+    point; with `--format json` or `csv` it is all that goes to standard output (the progress
+    goes to standard error)."""
     from orchestrator.artifacts import storage_root
     from orchestrator.cluster import check_address
-    from orchestrator.sweep import load_sweep, run_sweep
+    from orchestrator.sweep import change_text, changed_points, load_sweep, run_sweep
+    from orchestrator.tracking import check_trackers
 
     with user_errors():
-        spec, points = load_sweep(file)
+        spec, points = load_sweep(file, trackers=tracker or [])
+        check_trackers(dict.fromkeys(name for p in points for name in p.config.trackers))
         if address:
             check_address(address)
-        open_writable(db)
+        changed = changed_points(open_writable(db), points)
+    for point in changed:
+        errors.print(
+            f"point {point.label}: run {point.run_id} was created with another config:",
+            highlight=False,
+            markup=False,
+        )
+        for change in point.changes:
+            errors.print(f"  {change_text(change)}", highlight=False, markup=False)
+    if changed and not force:
+        fail(
+            f"{len(changed)} point(s) changed since their runs were created; nothing was run. "
+            "Pass --force to leave those runs as they are and give each such point a new run"
+        )
+    if changed:
+        errors.print(f"--force: {len(changed)} point(s) get a new run; their old runs are kept")
     for_people = output == OutputFormat.TABLE
     (console if for_people else errors).print(
         f"sweep {spec.name}: {len(points)} point(s), {spec.concurrent} at once"

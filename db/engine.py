@@ -1,20 +1,24 @@
 """Engines, the one session scope for writes, and the read-only connection for queries.
 
 SQLite gets WAL, a busy timeout and foreign keys (docs/ARCHITECTURE.md, "Which table is written
-where"); any other SQLAlchemy URL is used as given.
+where"); any other SQLAlchemy URL is used as given, with `pool_pre_ping`, and a transaction on it
+waits up to `RECONNECT_FOR` for a server that cannot be reached (docs/DESIGN-NOTES.md, "A
+database that fails").
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import orjson
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, exc
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -22,6 +26,12 @@ DEFAULT_DB_URL = "sqlite:///minsub.db"
 DB_ENV = "MINSUB_DB"
 """The environment variable that names the database when `--db` is not given."""
 BUSY_TIMEOUT_MS = 30_000
+RECONNECT_FOR = 30.0
+"""Seconds a transaction waits for a database server it cannot reach (restarting, failing over)
+before it raises; under the run lock's 60 s staleness (`db.repository.STALE_AFTER`), so that no
+other coordinator takes a run over while its coordinator waits."""
+
+log = logging.getLogger(__name__)
 
 
 def resolve_url(url: str | None) -> str:
@@ -98,10 +108,11 @@ def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -
     """An engine on which no statement can change the database.
 
     SQLite is opened with `mode=ro` and `PRAGMA query_only`; other backends get a read-only
-    transaction on every connection. With `decode_json` (for plain-SQL readers such as `sql`;
-    the ORM decodes JSON itself and must not get it decoded twice), SQLite's columns of JSON type
-    come back as Python objects, as the PostgreSQL driver returns them anyway: they are decoded
-    by their declared type, which a view or a subquery that selects the column keeps.
+    transaction on every connection, and on PostgreSQL (psycopg) one statement per `execute`.
+    With `decode_json` (for plain-SQL readers such as `sql`; the ORM decodes JSON itself and must
+    not get it decoded twice), SQLite's columns of JSON type come back as Python objects, as the
+    PostgreSQL driver returns them anyway: they are decoded by their declared type, which a view
+    or a subquery that selects the column keeps.
     """
     resolved = resolve_url(url)
     if is_sqlite(resolved):
@@ -122,7 +133,12 @@ def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -
             return conn
 
         return create_engine("sqlite://", creator=connect)
-    engine = create_engine(resolved, pool_pre_ping=True)
+    # psycopg sends a statement without parameters as a simple query, which may hold several:
+    # "COMMIT; DELETE ..." would end the read-only transaction and write. Prepared (as every
+    # statement is with a threshold of 0), a statement is one statement or refused.
+    psycopg = make_url(resolved).get_driver_name() == "psycopg"
+    connect_args = {"prepare_threshold": 0} if psycopg else {}
+    engine = create_engine(resolved, pool_pre_ping=True, connect_args=connect_args)
 
     @event.listens_for(engine, "begin")
     def _read_only(conn: Any) -> None:
@@ -133,9 +149,12 @@ def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -
 
 @contextmanager
 def session_scope(engine: Engine) -> Iterator[Session]:
-    """The one way to write: commits on success, rolls back on any exception."""
-    factory = sessionmaker(bind=engine, expire_on_commit=False)
-    session = factory()
+    """The one way to write: commits on success, rolls back on any exception.
+
+    On a server, the session holds its connection before the caller runs: a server that cannot
+    be reached is waited for (`RECONNECT_FOR`) before anything is done, never in the middle of a
+    transaction, so that no transaction runs twice; a connection lost in the middle raises."""
+    session = _connected(engine)
     try:
         yield session
         session.commit()
@@ -144,3 +163,27 @@ def session_scope(engine: Engine) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+def _connected(engine: Engine) -> Session:
+    """A new session with its connection checked out (and pinged): on SQLite at once, on a
+    server tried every second for up to `RECONNECT_FOR` seconds."""
+    factory = sessionmaker(bind=engine, expire_on_commit=False)
+    if engine.dialect.name == "sqlite":
+        return factory()
+    deadline = time.monotonic() + RECONNECT_FOR
+    warned = False
+    while True:
+        session = factory()
+        try:
+            session.connection()
+            return session
+        except exc.OperationalError as err:
+            session.close()
+            if time.monotonic() >= deadline:
+                raise
+            if not warned:
+                reason = str(err.orig).strip().splitlines()[0]
+                log.warning("database unreachable (%s); retrying for %.0f s", reason, RECONNECT_FOR)
+                warned = True
+            time.sleep(1.0)

@@ -1,7 +1,8 @@
 """A database as one portable SQLite file (`minsub-orch db export`): the runs a reader can query.
 
-Every table's rows are copied, from SQLite or PostgreSQL, into a new SQLite file that the same
-migrations bring to the head schema (so the views of docs/SQL.md are there too). What is left out:
+Every table's rows are copied, from SQLite or PostgreSQL at any schema this code knows, into a new
+SQLite file that the same migrations bring to the head schema (so the views of docs/SQL.md are
+there too). What is left out:
 the run locks (a lock belongs to a live coordinator, not to the history), and the model artifacts,
 which never were in the database: they are files under the storage folder, named by their sha256.
 The copy keeps each model's hash and path, so `render` and `export` work on it wherever that
@@ -14,13 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import Connection, Engine, select, text
+from sqlalchemy import Connection, Engine, MetaData, select, text
 
 from db.engine import make_engine
-from db.models import Base
-from db.schema import upgrade
+from db.schema import VERSION_TABLE, check_schema, upgrade
 
-_LEFT_OUT = frozenset({"run_locks"})
+_LEFT_OUT = frozenset({"run_locks", VERSION_TABLE})
 _BATCH = 5_000
 
 
@@ -39,34 +39,42 @@ class ExportTargetExistsError(FileExistsError):
 
 
 def export_database(source: Engine, target: Path) -> ExportSummary:
-    """Copy every table of `source` (at the head schema) but the run locks into a new SQLite
-    database at `target`; refuses an existing `target`.
+    """Copy every table of `source` but the run locks into a new SQLite database at `target`,
+    then bring the copy to the head schema; refuses an existing `target`, never writes `source`.
 
-    Foreign keys are checked once at the end (`PRAGMA foreign_key_check`) instead of row by
-    row: runs and models refer to each other (a run's best model, a model's run)."""
+    The copy is made at the source's own schema revision (tables as they are, reflected) and
+    upgraded afterwards by the same migrations as any database, so an older database exports
+    without being upgraded in place. Foreign keys are checked once at the end (`PRAGMA
+    foreign_key_check`) instead of row by row: runs and models refer to each other."""
     if target.exists():
         raise ExportTargetExistsError(f"{target} exists: choose a new file or remove it")
+    revision = check_schema(source, allow_empty=False)
+    assert revision is not None  # allow_empty=False: a database without minsub-orch data raises
     destination = make_engine(f"sqlite:///{target.resolve()}")
     try:
-        upgrade(destination)
+        upgrade(destination, revision=revision)
+        tables, written = MetaData(), MetaData()
+        tables.reflect(source)
+        written.reflect(destination)
         rows: dict[str, int] = {}
         with source.connect() as reader, destination.connect() as writer:
             _outside_a_transaction(writer, "PRAGMA foreign_keys=OFF")
             with writer.begin():
-                for table in Base.metadata.sorted_tables:
-                    if table.name in _LEFT_OUT:
+                for name, table in sorted(written.tables.items()):
+                    if name in _LEFT_OUT:
                         continue
                     result = reader.execution_options(yield_per=_BATCH).execute(
-                        select(table).order_by(*table.primary_key.columns)
+                        select(*(tables.tables[name].c[c.name] for c in table.columns))
                     )
-                    copied = 0
+                    rows[name] = 0
                     for batch in result.mappings().partitions():
                         writer.execute(table.insert(), [dict(r) for r in batch])
-                        copied += len(batch)
-                    rows[table.name] = copied
+                        rows[name] += len(batch)
                 broken = writer.execute(text("PRAGMA foreign_key_check")).fetchall()
                 if broken:
                     raise RuntimeError(f"the copy breaks foreign keys: {broken[:3]}")
+        upgrade(destination)
+        with destination.connect() as writer:
             # One self-contained file (no -wal beside it), compact: it is meant to be committed.
             _outside_a_transaction(writer, "PRAGMA journal_mode=DELETE")
             _outside_a_transaction(writer, "VACUUM")

@@ -3,7 +3,8 @@ is written where").
 
 Per-feature and per-component values (weights, alphas, costs) are JSON objects keyed by name, so a
 run with any feature set fits the same schema and SQL users read them with `json_extract`
-(SQLite) or `->>` (PostgreSQL); see docs/SQL.md.
+(SQLite) or `->>` (PostgreSQL); see docs/SQL.md. The episodes are stored twice: one row each
+(`episodes`, JSON costs) for people, and as arrays (`episode_arrays`) for the coordinator.
 """
 
 from __future__ import annotations
@@ -247,6 +248,37 @@ class Episode(Base):
     costs: Mapped[dict[str, Any]]
 
     model: Mapped[Model] = relationship(back_populates="episodes")
+
+
+class EpisodeArrays(Base):
+    """The episodes of one (model, env, purpose) as columns: what the coordinator reads
+    (`repository.episodes_of`), one row instead of one per episode and no JSON to decode.
+
+    Written from the `episodes` rows in the transaction that adds them
+    (`repository.add_episodes`), so both always hold the same episodes; ordered by seed index
+    (ties: by episode id). The arrays are little-endian: int64 (`seed_index`, `lengths`,
+    `horizons`), uint8 (`failed`: the outcome is `failure`), float64 (`returns`, and `costs`,
+    `(count, len(components))` row-major, NaN where an episode's JSON had no such component or
+    a null). See docs/DESIGN-NOTES.md, "Episodes as arrays".
+    """
+
+    __tablename__ = "episode_arrays"
+    __table_args__ = (UniqueConstraint("model_id", "env_id", "purpose"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"))
+    env_id: Mapped[str] = mapped_column(String(200))
+    purpose: Mapped[EpisodePurpose] = mapped_column(StoredEnum(EpisodePurpose))
+    count: Mapped[int]
+    """episodes in the arrays"""
+    components: Mapped[list[Any]]
+    """the names of the columns of `costs`, in the order first met"""
+    seed_index: Mapped[bytes]
+    lengths: Mapped[bytes]
+    horizons: Mapped[bytes]
+    failed: Mapped[bytes]
+    returns: Mapped[bytes]
+    costs: Mapped[bytes]
 
 
 class PoolEvent(Base):

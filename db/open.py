@@ -65,6 +65,15 @@ def open_existing(url: str | None, *, upgrade_schema: bool = False) -> Engine:
     return engine
 
 
+def open_as_it_is(url: str | None) -> Engine:
+    """An engine on a database that holds minsub-orch data at any schema this code knows, to be
+    read as it is (`db export` copies it, then upgrades the copy)."""
+    engine = _engine_on_existing(url)
+    with _reachable(url):
+        check_schema(engine, allow_empty=False)
+    return engine
+
+
 def upgrade_existing(url: str | None) -> tuple[str | None, str | None]:
     """Bring a database that holds minsub-orch data to the head schema (`db upgrade`); returns
     its schema revision before and after."""

@@ -6,22 +6,33 @@ however many rows it touches, commits or rolls back as one transaction.
 
 from __future__ import annotations
 
+import itertools
 import os
 import socket
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
 import numpy as np
-import orjson
 from numpy.typing import NDArray
-from sqlalchemy import Select, Text, cast, func, insert, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    RowMapping,
+    delete,
+    func,
+    insert,
+    select,
+    tuple_,
+    update,
+)
+from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from db.models import (
     Demonstrator,
     Episode,
+    EpisodeArrays,
     Iteration,
     Job,
     Model,
@@ -182,10 +193,21 @@ class EpisodeTable:
     horizons: NDArray[np.int64]
     failed: NDArray[np.bool_]
     returns: NDArray[np.float64]
-    costs: list[dict[str, float]]
+    components: tuple[str, ...]
+    """the names of the columns of `costs`"""
+    costs: NDArray[np.float64]
+    """raw component costs `(E, len(components))`; NaN where an episode has none"""
 
     def __len__(self) -> int:
         return len(self.model_ids)
+
+    def cost_columns(self, names: Sequence[str]) -> NDArray[np.float64]:
+        """The costs of the components `names`, `(E, len(names))`: NaN for one not stored."""
+        out = np.full((len(self), len(names)), np.nan)
+        for k, name in enumerate(names):
+            if name in self.components:
+                out[:, k] = self.costs[:, self.components.index(name)]
+        return out
 
     def select(self, rows: slice) -> EpisodeTable:
         return EpisodeTable(
@@ -195,6 +217,7 @@ class EpisodeTable:
             self.horizons[rows],
             self.failed[rows],
             self.returns[rows],
+            self.components,
             self.costs[rows],
         )
 
@@ -204,23 +227,116 @@ class EpisodeTable:
         ends = [*starts[1:], len(self)] if len(self) else []
         return {int(m): self.select(slice(a, b)) for m, a, b in zip(ids, starts, ends, strict=True)}
 
+    @staticmethod
+    def concatenate(parts: Sequence[EpisodeTable]) -> EpisodeTable:
+        """The episodes of `parts` in turn; the components are all of theirs, in the order
+        first met (NaN costs where a part has not one of them)."""
+        components = tuple(dict.fromkeys(c for part in parts for c in part.components))
 
-def _driver_rows(session: Session, query: Select) -> list[tuple[Any, ...]]:
-    """The rows of a Core select as the DBAPI's plain tuples: for a 100,000-row read, building
-    SQLAlchemy Row objects costs more than the query itself."""
-    connection = session.connection()
-    compiled = query.compile(
-        dialect=connection.dialect, compile_kwargs={"render_postcompile": True}
+        def joined(column: str, dtype: type[np.generic]) -> Any:
+            arrays = [getattr(part, column) for part in parts]
+            return (
+                np.concatenate(arrays).astype(dtype, copy=False) if arrays else np.zeros(0, dtype)
+            )
+
+        return EpisodeTable(
+            model_ids=joined("model_ids", np.int64),
+            seed_index=joined("seed_index", np.int64),
+            lengths=joined("lengths", np.int64),
+            horizons=joined("horizons", np.int64),
+            failed=joined("failed", np.bool_),
+            returns=joined("returns", np.float64),
+            components=components,
+            costs=np.concatenate([p.cost_columns(components) for p in parts])
+            if parts
+            else np.zeros((0, 0)),
+        )
+
+
+def cost_matrix(costs: Sequence[Mapping[str, Any]]) -> tuple[tuple[str, ...], NDArray[np.float64]]:
+    """Per-episode costs (the JSON objects of `episodes.costs`) as the components, in the order
+    first met, and a matrix `(E, C)`: NaN where an episode has no such component, or a null."""
+    components = tuple(dict.fromkeys(name for row in costs for name in row))
+    matrix = np.array([[row.get(c) for c in components] for row in costs], dtype=np.float64)
+    return components, matrix.reshape(len(costs), len(components))
+
+
+# `episode_arrays`: the dtype of each array column (little-endian, whatever the host's order).
+_STORED: dict[str, np.dtype[Any]] = {
+    "seed_index": np.dtype("<i8"),
+    "lengths": np.dtype("<i8"),
+    "horizons": np.dtype("<i8"),
+    "failed": np.dtype("u1"),
+    "returns": np.dtype("<f8"),
+    "costs": np.dtype("<f8"),
+}
+
+EpisodeKey = tuple[int, str, str]
+"""(model id, env id, purpose): what one `episode_arrays` row holds the episodes of."""
+
+
+def store_episode_arrays(connection: Connection, keys: Collection[EpisodeKey]) -> None:
+    """Write the `episode_arrays` rows of `keys` from their `episodes` rows (replacing any),
+    on the caller's connection and in its transaction: `add_episodes`, and migration 0007's
+    backfill of the episodes stored before it."""
+    if not keys:
+        return
+    group = (Episode.model_id, Episode.env_id, Episode.purpose)
+    stored = (EpisodeArrays.model_id, EpisodeArrays.env_id, EpisodeArrays.purpose)
+    query = (
+        select(
+            *group,
+            Episode.seed_index,
+            Episode.length,
+            Episode.horizon,
+            Episode.outcome,
+            Episode.env_return,
+            Episode.costs,
+        )
+        .where(*_among(group, keys))
+        .order_by(*group, Episode.seed_index, Episode.id)
     )
-    params: Any = compiled.params
-    if compiled.positiontup is not None:  # qmark / format paramstyles (SQLite)
-        params = tuple(compiled.params[name] for name in compiled.positiontup)
-    cursor = connection.connection.cursor()
-    try:
-        cursor.execute(str(compiled), params)
-        return list(cursor.fetchall())
-    finally:
-        cursor.close()
+    rows = connection.execute(query).all()
+    connection.execute(delete(EpisodeArrays).where(*_among(stored, keys)))
+    connection.execute(
+        insert(EpisodeArrays),
+        [
+            _array_row(key, list(episodes))
+            for key, episodes in itertools.groupby(rows, key=lambda r: tuple(r[:3]))
+        ],
+    )
+
+
+def _among(
+    columns: Sequence[InstrumentedAttribute[Any]], keys: Collection[EpisodeKey]
+) -> tuple[ColumnElement[bool], ColumnElement[bool]]:
+    """`columns` (model, env, purpose) are one of `keys`; the model ids named again on their
+    own, so that SQLite searches its index on the model instead of scanning the table."""
+    return columns[0].in_({model for model, _, _ in keys}), tuple_(*columns).in_(list(keys))
+
+
+def _array_row(key: tuple[Any, ...], episodes: list[Any]) -> dict[str, Any]:
+    """The `episode_arrays` row of one key's episode rows (in seed-index order)."""
+    model_id, env_id, purpose = key
+    _, _, _, seed_index, lengths, horizons, outcomes, returns, costs = zip(*episodes, strict=True)
+    components, matrix = cost_matrix(costs)
+    columns = {
+        "seed_index": seed_index,
+        "lengths": lengths,
+        "horizons": horizons,
+        "failed": [outcome == "failure" for outcome in outcomes],
+        "returns": returns,
+        "costs": matrix,
+    }
+    arrays = {name: np.asarray(values, dtype=_STORED[name]) for name, values in columns.items()}
+    return {
+        "model_id": model_id,
+        "env_id": env_id,
+        "purpose": purpose,
+        "count": len(episodes),
+        "components": list(components),
+        **{name: array.tobytes() for name, array in arrays.items()},
+    }
 
 
 def episodes_of(
@@ -231,36 +347,33 @@ def episodes_of(
     purpose: EpisodePurpose = EpisodePurpose.SELECTION,
 ) -> EpisodeTable:
     """Evaluation episodes of `model_ids` on `env_id`, by model then by seed index: the
-    selection episodes (every decision's input), or the held-out report episodes."""
+    selection episodes (every decision's input), or the held-out report episodes. Read from
+    `episode_arrays` (one row per model)."""
     query = (
-        select(
-            Episode.model_id,
-            Episode.seed_index,
-            Episode.length,
-            Episode.horizon,
-            Episode.outcome,
-            Episode.env_return,
-            # the JSON as text (every driver returns it as a str), decoded below in one pass
-            cast(Episode.costs, Text),
-        )
+        select(EpisodeArrays.__table__)
         .where(
-            Episode.model_id.in_(list(model_ids)),
-            Episode.env_id == env_id,
-            # a plain str: `_driver_rows` binds values as given, without the column's type
-            Episode.purpose == purpose.value,
+            EpisodeArrays.model_id.in_(list(model_ids)),
+            EpisodeArrays.env_id == env_id,
+            EpisodeArrays.purpose == purpose,
         )
-        .order_by(Episode.model_id, Episode.seed_index)
+        .order_by(EpisodeArrays.model_id)
     )
-    rows = _driver_rows(session, query)
-    columns = list(zip(*rows, strict=True)) if rows else [()] * 7
+    return EpisodeTable.concatenate([_table(row) for row in session.execute(query).mappings()])
+
+
+def _table(row: RowMapping) -> EpisodeTable:
+    """One `episode_arrays` row as a table."""
+    column = {name: np.frombuffer(row[name], dtype=dtype) for name, dtype in _STORED.items()}
+    components = tuple(row["components"])
     return EpisodeTable(
-        model_ids=np.array(columns[0], dtype=np.int64),
-        seed_index=np.array(columns[1], dtype=np.int64),
-        lengths=np.array(columns[2], dtype=np.int64),
-        horizons=np.array(columns[3], dtype=np.int64),
-        failed=np.array([outcome == "failure" for outcome in columns[4]], dtype=bool),
-        returns=np.array(columns[5], dtype=np.float64),
-        costs=[orjson.loads(text) for text in columns[6]],
+        model_ids=np.full(row["count"], row["model_id"], dtype=np.int64),
+        seed_index=column["seed_index"],
+        lengths=column["lengths"],
+        horizons=column["horizons"],
+        failed=column["failed"].astype(bool),
+        returns=column["returns"],
+        components=components,
+        costs=column["costs"].reshape(row["count"], len(components)),
     )
 
 
@@ -324,7 +437,11 @@ def add_support_sets(session: Session, rows: list[dict[str, Any]]) -> None:
 
 
 def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:
+    """Store episode rows (each with its `purpose`), and rewrite the `episode_arrays` of every
+    (model, env, purpose) they add to, in the same transaction."""
     _bulk_insert(session, Episode.__table__, rows)
+    keys = {(r["model_id"], r["env_id"], str(EpisodePurpose(r["purpose"]))) for r in rows}
+    store_episode_arrays(session.connection(), keys)
 
 
 # The run lock ------------------------------------------------------------------------------------
@@ -387,8 +504,9 @@ def release_lock(session: Session, run_id: int, owner: str) -> None:
 
 
 def run_id_by_name(session: Session, name: str) -> int | None:
-    """The id of the first run named `name` (a sweep point's run), or None when there is none."""
-    return session.scalar(select(Run.id).where(Run.name == name).order_by(Run.id).limit(1))
+    """The id of the newest run named `name` (a sweep point's run: `sweep --force` gives a
+    changed point a new run of the same name), or None when there is none."""
+    return session.scalar(select(Run.id).where(Run.name == name).order_by(Run.id.desc()).limit(1))
 
 
 def join_reasons(session: Session, run_id: int) -> dict[int, str]:

@@ -34,11 +34,24 @@ def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
     return path.resolve()
 
 
-def read_artifact(path: Path, expected_hash: str | None = None) -> bytes:
-    """The artifact's bytes, checked against its content hash (`workers.models.model_hash`)."""
+class ArtifactDamagedError(FileNotFoundError):
+    """A model's artifact is missing, or is no longer the model its hash names (truncated,
+    overwritten): as good as missing."""
+
+
+def read_artifact(path: Path, expected_hash: str) -> bytes:
+    """The artifact's bytes, once they match their content hash (`workers.models.model_hash`):
+    nothing loads an artifact that does not (`ArtifactDamagedError`)."""
     from workers.models import model_hash  # torch and SB3: not for the commands that only read
 
-    data = path.read_bytes()
-    if expected_hash is not None and model_hash(data) != expected_hash:
-        raise ValueError(f"artifact {path} does not match its hash {expected_hash[:12]}")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ArtifactDamagedError(f"artifact {path} is missing") from None
+    try:
+        digest = model_hash(data)
+    except Exception:  # not a model artifact at all: a truncated zip, an entry missing
+        digest = None
+    if digest != expected_hash:
+        raise ArtifactDamagedError(f"artifact {path} does not match its hash {expected_hash[:12]}")
     return data

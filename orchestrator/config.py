@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from minsub_core import MinSubParams
 from orchestrator.seeding import eval_seeds, report_seeds
+from orchestrator.tracking import TrackerName
 
 PRESETS = ("smoke", "quick", "paper")
 DEFAULT_PRESET = "quick"
@@ -227,6 +228,12 @@ class ExperimentConfig(_Strict):
     seed, budget, hyperparameters, parent model bytes and evaluation seeds; in any run) takes
     that model and its episodes instead of training again: trainings are deterministic given
     those. The job row names the job it reused. Off: every job trains."""
+    trackers: list[TrackerName] = Field(default_factory=list)
+    """Where each iteration is logged beside the database (README, "Tracking"): `tensorboard`
+    (the MinSub scalars under `<storage>/run-N/tb/minsub`, each training's SB3 logs under
+    `<storage>/run-N/tb/job-<id>`), `mlflow` (one MLflow run per run, at `MLFLOW_TRACKING_URI`,
+    default `<storage>/mlflow.db`). `--tracker` adds to it. No tracker changes a decision or a
+    job's key."""
     minsub: MinSubConfig = Field(default_factory=MinSubConfig)
     """The MinSub constants."""
     pool: PoolConfig = Field(

@@ -33,7 +33,13 @@ from orchestrator.demonstrators import load_demonstrators, store_demonstrators
 from orchestrator.failpoints import failpoint
 from orchestrator.features import FeatureStore
 from orchestrator.jobs import Dispatcher, JobRunner, new_jobs, train_weights
-from orchestrator.progress import NullReporter, Reporter, open_run_log, summary_of
+from orchestrator.progress import (
+    IterationSummary,
+    NullReporter,
+    Reporter,
+    open_run_log,
+    summary_of,
+)
 from orchestrator.recording import (
     read_update_inputs,
     record_pool,
@@ -41,7 +47,7 @@ from orchestrator.recording import (
     record_result,
     record_update,
 )
-from orchestrator.reports import iteration_status, report_text
+from orchestrator.tracking import tensorboard_folder
 from workers.specs import library_versions
 
 
@@ -108,9 +114,13 @@ class Coordinator:
         storage_root: Path,
         dispatcher: Dispatcher,
         reporter: Reporter | None = None,
+        tensorboard: bool = False,
         heartbeat_every: float = 10.0,
         poll_interval: float = 0.5,
     ) -> None:
+        """`tensorboard`: each training the run submits writes SB3's TensorBoard logs under
+        `<storage>/run-<id>/tb/job-<id>` (where a training logs is not what it is: no job key
+        or decision changes)."""
         self.engine = engine
         self.run_id = run_id
         self.storage = run_folder(storage_root, run_id)
@@ -129,6 +139,7 @@ class Coordinator:
             run_id=run_id,
             config=self.config,
             storage=self.storage,
+            tensorboard_dir=tensorboard_folder(self.storage) if tensorboard else None,
             dispatcher=dispatcher,
             reporter=self.reporter,
             features=self.features,
@@ -147,6 +158,7 @@ class Coordinator:
         try:
             with session_scope(self.engine) as session:
                 self._prepare(session)
+            self.reporter.started(self._updated())
             while (stage := self._next_stage()) is not None:
                 self.jobs.run(stage.job_ids, background=stage.background)
                 with session_scope(self.engine) as session:
@@ -165,7 +177,19 @@ class Coordinator:
             self.log.removeHandler(handler)
             handler.close()
         with session_scope(self.engine) as session:
-            return repo.get_run(session, self.run_id).state
+            run = repo.get_run(session, self.run_id)
+            state, result = run.state, run.result
+        self.reporter.finished(state, result)
+        return state
+
+    def _updated(self) -> list[IterationSummary]:
+        """The run's updated iterations, oldest first, as stored."""
+        with session_scope(self.engine) as session:
+            return [
+                summary_of(it, iterations=self.config.iterations)
+                for it in repo.get_run(session, self.run_id).iterations
+                if it.state == IterationState.UPDATED
+            ]
 
     def _prepare(self, session: Session) -> None:
         """Make an interrupted, crashed or failed run drivable again."""
@@ -279,7 +303,8 @@ class Coordinator:
         run, it = repo.get_run(session, self.run_id), repo.get_iteration(session, self.run_id, t)
         self._tell(record_reports(session, run, self.config, self.features))
         record_update(session, run, it, self.config, plan)
-        self.reporter.iteration(summary_of(plan, it, iterations=self.config.iterations))
+        self.reporter.iteration(summary_of(it, iterations=self.config.iterations))
+        failpoint("iteration_reported")  # the trackers have it; the transaction is not committed
         if plan.stop:
             self.log.info("run %s: last iteration %s; best %s", run.id, t, plan.best)
 
@@ -291,4 +316,4 @@ class Coordinator:
 
     def _tell(self, reported: list[Iteration]) -> None:
         for it in reported:
-            self.reporter.log(report_text(it.index, iteration_status(it)))
+            self.reporter.reported(summary_of(it, iterations=self.config.iterations))

@@ -2,6 +2,9 @@
 
 `workers.training.run_job` is a plain function; here it is wrapped so that a task returns a
 `TaskOutcome` (the result, or the error with its traceback) and decorated with `ray.remote`.
+The training stack is imported by the task that trains, not by this module: the progress board's
+process, and a task that runs another plain function (`RayDispatcher(job=...)`, the synthetic
+jobs of `bench/synthetic.py`), load no torch.
 Shared data (a parent model that S candidates warm-start from) is `ray.put` once. Ray is imported
 here and, for sweeps (one Tune trial per run), in `orchestrator.sweep`; nowhere else.
 """
@@ -12,15 +15,16 @@ import os
 import socket
 import time
 import traceback
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
 
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from orchestrator.cluster import check_address
 from workers.logtail import LogTail
-from workers.training import JobSpec, TaskOutcome, run_job
+from workers.outcome import JobResult, TaskOutcome
+from workers.specs import JobSpec
 
 # Ray re-executes a task whose worker process or node died (a system failure) this many times;
 # exceptions raised by training are not retried by Ray but by the coordinator (max_attempts),
@@ -32,8 +36,28 @@ RAY_ADDRESS_ENV = "RAY_ADDRESS"
 SHARED_KEPT = 4  # models kept in the object store for jobs still to be submitted
 
 
-def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None) -> TaskOutcome:
-    """Run one job inside a Ray worker; exceptions become data (with the traceback)."""
+class JobFunction(Protocol):
+    """What a task runs: `workers.training.run_job`'s signature."""
+
+    def __call__(
+        self, spec: JobSpec, *, progress: Callable[[int, int], None] | None = None
+    ) -> JobResult: ...
+
+
+def execute_job(
+    key: int,
+    spec: JobSpec,
+    parent: bytes | None,
+    board: Any | None,
+    job: JobFunction | None = None,
+) -> TaskOutcome:
+    """Run one job inside a Ray worker; exceptions become data (with the traceback).
+
+    `job` is the plain function that runs it, `workers.training.run_job` when None."""
+    if job is None:
+        from workers.training import run_job
+
+        job = run_job
     started = time.time()
     node_id = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
     host = socket.gethostname()
@@ -47,7 +71,7 @@ def execute_job(key: int, spec: JobSpec, parent: bytes | None, board: Any | None
     tail = LogTail(lines=LOG_TAIL_LINES)
     try:
         with tail.capturing():
-            result = run_job(spec, progress=report)
+            result = job(spec, progress=report)
     except Exception as exc:
         return TaskOutcome(
             key,
@@ -75,8 +99,19 @@ class ProgressBoard:
     def snapshot(self) -> dict[int, tuple[int, int, float]]:
         return dict(self._progress)
 
-    def forget(self, key: int) -> None:
-        self._progress.pop(key, None)
+    def forget(self, keys: Sequence[int]) -> None:
+        for key in keys:
+            self._progress.pop(key, None)
+
+
+def _outcome(ref: ray.ObjectRef, key: int) -> TaskOutcome:
+    """One task's outcome, or the error of its process or node dying for good."""
+    try:
+        outcome: TaskOutcome = ray.get(ref)
+    except ray.exceptions.RayError as exc:
+        now = time.time()
+        return TaskOutcome(key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now)
+    return outcome
 
 
 def init_ray(*, address: str | None, num_cpus: int) -> bool:
@@ -101,16 +136,27 @@ def init_ray(*, address: str | None, num_cpus: int) -> bool:
 class RayDispatcher:
     """Submits jobs to Ray (local or a cluster) and hands back outcomes as they finish."""
 
-    def __init__(self, *, workers: int, address: str | None = None) -> None:
+    def __init__(
+        self, *, workers: int, address: str | None = None, job: JobFunction | None = None
+    ) -> None:
+        """`job`: the plain function every task runs (default `workers.training.run_job`; the
+        benchmarks of orchestration cost pass `bench/synthetic.py`'s)."""
         self.workers = workers
+        self._job = job
         init_ray(address=address, num_cpus=workers)
-        self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job)
+        # DEFAULT: never inherit a caller's placement group (a Tune trial's holds no training CPU).
+        # Built once: `.options` took 0.14 ms a call (profiled).
+        self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job).options(
+            scheduling_strategy="DEFAULT"
+        )
         # The board lives on the coordinator's node, so that losing a worker node keeps it.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
         board = ray.remote(num_cpus=0)(ProgressBoard).options(scheduling_strategy=here)
         self._board: Any = board.remote()
         self._refs: dict[ray.ObjectRef, int] = {}
         self._shared: dict[int, ray.ObjectRef] = {}
+        self._asked: ray.ObjectRef | None = None  # the board's snapshot, asked for
+        self._snapshot: dict[int, tuple[int, int, float]] = {}
 
     def share(self, model_id: int, data: bytes) -> ray.ObjectRef:
         """`ray.put` a model once for all the jobs that start from it or evaluate it.
@@ -128,9 +174,7 @@ class RayDispatcher:
         """Start `spec` as a task; `parent` is a handle from `share` (or None)."""
         if parent is not None and not isinstance(parent, ray.ObjectRef):
             raise TypeError(f"parent: a handle from `share`, not {type(parent).__name__}")
-        # DEFAULT: never inherit a caller's placement group (a Tune trial's holds no training CPU).
-        task = self._execute.options(scheduling_strategy="DEFAULT")
-        ref = task.remote(key, spec, parent, self._board)
+        ref = self._execute.remote(key, spec, parent, self._board, self._job)
         self._refs[ref] = key
         return ref.hex()
 
@@ -146,31 +190,32 @@ class RayDispatcher:
         if ready and rest:
             more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
             ready += more
-        outcomes = []
-        for ref in ready:
-            key = self._refs.pop(ref)
-            try:
-                outcomes.append(ray.get(ref))
-            except ray.exceptions.RayError as exc:  # the task's process or node died for good
-                now = time.time()
-                outcomes.append(
-                    TaskOutcome(
-                        key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now
-                    )
-                )
-            self._board.forget.remote(key)
+        keys = [self._refs.pop(ref) for ref in ready]
+        if not keys:
+            return []
+        self._board.forget.remote(keys)
+        try:  # one call for all: a call and a message per result took 1.2 ms a result (profiled)
+            outcomes: list[TaskOutcome] = ray.get(ready)
+        except ray.exceptions.RayError:
+            return [_outcome(ref, key) for ref, key in zip(ready, keys, strict=True)]
         return outcomes
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
-        """Timesteps of the running tasks; empty while the board is unreachable (progress bars
-        are a convenience: losing them must never stop a run)."""
-        try:
-            snapshot: dict[int, tuple[int, int, float]] = ray.get(
-                self._board.snapshot.remote(), timeout=5
-            )
-        except (ray.exceptions.RayError, TimeoutError):
-            return {}
-        return snapshot
+        """Timesteps of the running tasks as the board last answered, without waiting for it:
+        it is asked again once it has answered (waiting took 41 ms a poll, 1.2 ms per result, in
+        a profiled run at 64 workers on a loaded machine). Empty until its first answer and
+        while it is unreachable: progress bars are a convenience, losing them must never stop
+        or slow a run."""
+        if self._asked is None:
+            self._asked = self._board.snapshot.remote()
+        answered, _ = ray.wait([self._asked], timeout=0)
+        if answered:
+            try:
+                self._snapshot = ray.get(self._asked)
+            except ray.exceptions.RayError:
+                self._snapshot = {}
+            self._asked = self._board.snapshot.remote()
+        return self._snapshot
 
     def cancel_all(self) -> Sequence[int]:
         keys = list(self._refs.values())

@@ -1,6 +1,10 @@
-"""Named crash points for the resume tests: `MINSUB_FAILPOINT=name[:n[:INT]]` sends SIGKILL (or,
-with `INT`, SIGINT: a Ctrl-C at an exact moment) to the coordinator the n-th time (default 1st)
-it passes `failpoint(name)`. Unset, a failpoint costs a dict lookup.
+"""Named fault points for the resume and fault tests: `MINSUB_FAILPOINT=name[:n[:KIND]]` acts
+on the coordinator the n-th time (default 1st) it passes `failpoint(name)`. KIND is a signal to
+itself: `KILL` (the default; a crash), `INT` (a Ctrl-C at an exact moment) or `STOP` (frozen
+until a `SIGCONT`, so that a test can restart its database server meanwhile); or a failed
+commit: `FULL` (disk full) or `LOCKED` (database locked past the busy timeout) make the next
+commit of this process fail with the error the database driver raises for it. Unset, a
+failpoint costs a dict lookup.
 """
 
 from __future__ import annotations
@@ -9,8 +13,12 @@ import os
 import signal
 from collections import Counter
 
+from sqlalchemy import Connection, Engine, event, exc
+
 _hits: Counter[str] = Counter()
-_SIGNALS = {"KILL": signal.SIGKILL, "INT": signal.SIGINT}
+_SIGNALS = {"KILL": signal.SIGKILL, "INT": signal.SIGINT, "STOP": signal.SIGSTOP}
+_COMMIT_ERRORS = {"FULL": "database or disk is full", "LOCKED": "database is locked"}
+"""SQLite's messages (SQLITE_FULL, SQLITE_BUSY)"""
 
 
 def failpoint(name: str) -> None:
@@ -22,5 +30,20 @@ def failpoint(name: str) -> None:
         return
     count, _, kind = rest.partition(":")
     _hits[name] += 1
-    if _hits[name] == int(count or 1):
+    if _hits[name] != int(count or 1):
+        return
+    if kind in _COMMIT_ERRORS:
+        _fail_next_commit(_COMMIT_ERRORS[kind])
+    else:
         os.kill(os.getpid(), _SIGNALS[kind or "KILL"])
+
+
+def _fail_next_commit(message: str) -> None:
+    """The next commit of any engine fails as the driver's would: raised once the transaction's
+    statements have run, in place of the driver's commit, so that the transaction rolls back."""
+
+    def fail(conn: Connection) -> None:
+        error = conn.dialect.loaded_dbapi.OperationalError(message)
+        raise exc.OperationalError("COMMIT", None, error)
+
+    event.listen(Engine, "commit", fail, once=True)

@@ -38,11 +38,8 @@ class FeatureSpace:
         Only F's components are read (padding is per component), so an episode whose costs
         name only F's (a `features` demonstrator's cost table) reads like any other; one missing
         a feature of F reads it as NaN, which `episode_features` refuses."""
-        costs = np.array(
-            [[row.get(f, np.nan) for f in self.features] for row in episodes.costs], dtype=float
-        )
         return episode_features(
-            costs.reshape(len(episodes), len(self.features)),
+            episodes.cost_columns(self.features),
             episodes.lengths,
             episodes.failed,
             episodes.horizons,

@@ -23,7 +23,7 @@ from db import repository as repo
 from db.engine import session_scope
 from db.models import Job, Model, utcnow
 from db.states import EpisodePurpose, JobKind, JobState, ModelOrigin
-from orchestrator.artifacts import read_artifact, write_artifact
+from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
 from orchestrator.config import ExperimentConfig
 from orchestrator.failpoints import failpoint
 from orchestrator.features import FeatureStore
@@ -241,6 +241,7 @@ class JobRunner:
         run_id: int,
         config: ExperimentConfig,
         storage: Path,
+        tensorboard_dir: Path | None,
         dispatcher: Dispatcher,
         reporter: Reporter,
         features: FeatureStore,
@@ -252,6 +253,7 @@ class JobRunner:
         self.run_id = run_id
         self.config = config
         self.storage = storage
+        self.tensorboard_dir = tensorboard_dir
         self.dispatcher = dispatcher
         self.reporter = reporter
         self.features = features
@@ -270,16 +272,21 @@ class JobRunner:
 
         `background` jobs (held-out reports) are queued behind them and use the workers they
         leave free; those still queued or in flight when `job_ids` are settled go on into the
-        next call, so reports overlap the next stage's training instead of delaying it."""
+        next call, so reports overlap the next stage's training instead of delaying it.
+        The done trainings whose models they need but whose artifacts are damaged run first
+        (`_remakes`)."""
+        if remakes := self._remakes([j for j in (*job_ids, *background) if j not in self._known]):
+            self.run(remakes)
         waiting = set(job_ids)
         self._queue_first.extend(j for j in job_ids if j not in self._known)
         self._queue_later.extend(j for j in background if j not in self._known)
         self._known.update(job_ids, background)
         dispatcher = self.dispatcher
         while waiting:
-            while dispatcher.in_flight < dispatcher.workers and (
-                job_id := self._next_queued()
-            ) is not None:
+            while (
+                dispatcher.in_flight < dispatcher.workers
+                and (job_id := self._next_queued()) is not None
+            ):
                 if self.config.reuse_trainings and (label := self._reuse(job_id)) is not None:
                     self._settled(job_id, f"{label} (reused)", waiting, ok=True)
                     continue
@@ -326,14 +333,44 @@ class JobRunner:
             parent_ref = None
             if parent_id is not None:
                 parent = repo.get_model(session, parent_id)
-                data = read_artifact(Path(parent.artifact_path))
+                data = read_artifact(Path(parent.artifact_path), parent.artifact_hash)
                 parent_ref = self.dispatcher.share(parent.id, data)
             checkpoints = self.storage / "checkpoints" / f"job-{job.id}"
-            spec = JobSpec.from_json(job.spec, checkpoint_dir=str(checkpoints))
+            logs = None
+            if self.tensorboard_dir is not None:
+                logs = str(self.tensorboard_dir / f"job-{job.id}")
+            spec = JobSpec.from_json(
+                job.spec, checkpoint_dir=str(checkpoints), tensorboard_dir=logs
+            )
             task_id = self.dispatcher.submit(job.id, spec, parent_ref)
-            job.state, job.attempts = JobState.RUNNING, job.attempts + 1
+            if job.model_id is None:  # a remake (`_remakes`) stays done: its model is kept
+                job.state = JobState.RUNNING
+            job.attempts += 1
             job.started_at, job.ray_task_id = utcnow(), task_id
             return job_label(job)
+
+    def _remakes(self, job_ids: Sequence[int]) -> list[int]:
+        """The done trainings that made the models `job_ids` start from or evaluate, where the
+        model's artifact is missing or does not match its hash: each is trained again, which
+        remakes the same artifact (`_store`). Raises `ArtifactDamagedError` for a damaged
+        artifact that no training made (an `sb3` demonstrator's)."""
+        remakes = []
+        with session_scope(self.engine) as session:
+            parents = {repo.get_job(session, j).spec["parent_model_id"] for j in job_ids}
+            for model in (repo.get_model(session, m) for m in sorted(parents - {None})):
+                try:
+                    read_artifact(Path(model.artifact_path), model.artifact_hash)
+                except ArtifactDamagedError as err:
+                    maker = None if model.job_id is None else repo.get_job(session, model.job_id)
+                    if maker is None or evaluates(maker):
+                        raise ArtifactDamagedError(
+                            f"{err}; no training remakes model {model.id}: restore the file, "
+                            "then resume"
+                        ) from None
+                    self.log.warning("%s; job %s trains again to remake it", err, maker.id)
+                    Path(model.artifact_path).unlink(missing_ok=True)
+                    remakes.append(maker.id)
+        return remakes
 
     def _reuse(self, job_id: int) -> str | None:
         """Store what the same job done before (in this or another run) produced, as this job's
@@ -343,7 +380,7 @@ class JobRunner:
         with session_scope(self.engine) as session:
             job = repo.get_job(session, job_id)
             self._kinds[job_id] = job.kind
-            if job.training_key is None:  # a job written before schema 0002
+            if job.training_key is None or job.model_id is not None:  # before 0002; a remake
                 return None
             found = repo.finished_job(session, job.training_key, other_than=job.id)
             if found is None:
@@ -420,6 +457,9 @@ class JobRunner:
                 return job.state
             if path is None or result.model_hash is None:
                 raise repo.StoredStateError(f"job {job.id}: a training returned no model")
+            if job.model_id is not None:  # a remake (`_remakes`): the same model, its file again
+                model = repo.get_model(session, job.model_id)
+                return self._remade(job, model, result.model_hash, path)
             model = self._add_model(
                 session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
             )
@@ -427,6 +467,20 @@ class JobRunner:
             repo.add_episodes(session, rows)
             self._settle(session, job, model)
             return job.state
+
+    def _remade(self, job: Job, model: Model, digest: str, path: Path) -> JobState:
+        """A done job trained again has remade its model's artifact at `path`, if it made the
+        same model: the job stays done, its model and episodes as they were."""
+        if digest != model.artifact_hash:
+            raise ArtifactDamagedError(
+                f"job {job.id} trained again made model hash {digest[:12]}, not model "
+                f"{model.id}'s {model.artifact_hash[:12]} (another software stack?): restore "
+                f"{model.artifact_path}, then resume"
+            )
+        model.artifact_path = str(path)
+        job.state = JobState.DONE
+        job.error = job.traceback = job.log_tail = None
+        return job.state
 
     def _add_model(
         self, session: Session, job: Job, *, timesteps: int, digest: str, path: Path

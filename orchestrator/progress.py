@@ -1,21 +1,26 @@
-"""What the coordinator tells people while it runs (the CLI renders it with rich), and the run's
-log file."""
+"""What the coordinator tells whoever watches a run (the `Reporter` protocol: the CLI renders it
+with rich, the trackers of `orchestrator.tracking` log it), and the run's log file."""
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+from db.states import IterationState, RunState
 
 if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
     from db.models import Iteration
-    from orchestrator.decisions import UpdatePlan
 
 
 @dataclass(frozen=True)
 class IterationSummary:
-    """The short table printed after each iteration (all per-feature values keyed by name)."""
+    """One updated iteration as its stored row has it (all per-feature values keyed by name):
+    what the CLI prints after each iteration and what the trackers log (`orchestrator.tracking`).
+    The `report_*` fields are None until the iteration's held-out report is written."""
 
     run_id: int
     index: int
@@ -23,26 +28,52 @@ class IterationSummary:
     weights: dict[str, float]
     alphas: dict[str, float]
     support_counts: dict[str, int]
+    subdominance: float
+    """J at alpha_t (the mixture's under `combine = mean`)"""
     gamma: float
     gamma_per_feature: dict[str, float]
     chosen_return: float
+    return_mean: float
+    """over the iteration's candidates (their selection episodes), like `return_iqm`"""
+    return_iqm: float
     weights_next: dict[str, float]
+    report_episodes: int | None = None
+    report_gamma: float | None = None
+    report_gamma_per_feature: dict[str, float] | None = None
+    report_return_mean: float | None = None
 
 
-def summary_of(plan: UpdatePlan, it: Iteration, *, iterations: int) -> IterationSummary:
-    """The summary of iteration `it`, whose update `plan` was just recorded."""
+def summary_of(it: Iteration, *, iterations: int) -> IterationSummary:
+    """The summary of iteration `it`, whose update is written (in the caller's session, or
+    committed); `iterations` is the run's T."""
+    if it.state != IterationState.UPDATED:
+        raise ValueError(f"iteration {it.index} of run {it.run_id} has no update yet")
     return IterationSummary(
         run_id=it.run_id,
-        index=plan.t,
+        index=it.index,
         iterations=iterations,
         weights=dict(it.weights),
         alphas=dict(it.alphas),
         support_counts=dict(it.support_counts or {}),
-        gamma=plan.chosen_dominance.gamma,
-        gamma_per_feature=plan.by_feature(plan.chosen_dominance.per_feature),
-        chosen_return=plan.chosen.return_mean,
-        weights_next=plan.by_feature(plan.update.w_next),
+        subdominance=_stored(it.subdominance),
+        gamma=_stored(it.gamma),
+        gamma_per_feature=dict(it.gamma_per_feature or {}),
+        chosen_return=_stored(it.chosen_return),
+        return_mean=_stored(it.return_mean),
+        return_iqm=_stored(it.return_iqm),
+        weights_next=dict(it.weights_next or {}),
+        report_episodes=it.report_episodes,
+        report_gamma=it.report_gamma,
+        report_gamma_per_feature=it.report_gamma_per_feature,
+        report_return_mean=it.report_return_mean,
     )
+
+
+def _stored(value: float | None) -> float:
+    """A column that every updated iteration has (`record_update` writes it)."""
+    if value is None:
+        raise ValueError("an updated iteration lacks one of its update's columns")
+    return float(value)
 
 
 def open_run_log(storage: Path, log: logging.Logger) -> logging.Handler:
@@ -57,6 +88,16 @@ def open_run_log(storage: Path, log: logging.Logger) -> logging.Handler:
 
 
 class Reporter(Protocol):
+    """What the coordinator tells whoever watches a run: the CLI's progress bars
+    (`cli.console.RichReporter`), the trackers (`orchestrator.tracking`: TensorBoard, MLflow),
+    a sweep's trial. Every method is called from the coordinator's thread; none may change what
+    the run decides (nothing it returns is read)."""
+
+    def started(self, past: Sequence[IterationSummary]) -> None:
+        """The coordinator starts driving the run; `past` are its iterations already updated
+        (with their held-out reports where written), oldest first: empty for a new run, what
+        was done before on a resume."""
+
     def stage(self, text: str, *, jobs: int) -> None:
         """A stage (pool initialisation, iteration t) starts with `jobs` jobs to run."""
 
@@ -67,14 +108,26 @@ class Reporter(Protocol):
         """A job's result was stored (ok) or its attempt failed."""
 
     def iteration(self, summary: IterationSummary) -> None:
-        """An iteration's update was written."""
+        """An iteration's update was written (in the transaction that commits it: a
+        coordinator killed before the commit recomputes it, equal, on resume)."""
+
+    def reported(self, summary: IterationSummary) -> None:
+        """An earlier iteration's held-out report was written (its `report_*` fields are set);
+        like `iteration`, it may come again after a resume if the kill beat the commit."""
+
+    def finished(self, state: RunState, result: Mapping[str, Any] | None) -> None:
+        """The drive ended with the run `done` (with `runs.result`, or None when it could not be
+        computed) or `failed`; not called on Ctrl-C or SIGTERM, which raise."""
 
     def log(self, text: str) -> None:
         """A line for people."""
 
 
 class NullReporter:
-    """Reports nothing (library use, tests)."""
+    """Reports nothing (library use, tests; the trackers take their no-ops from it)."""
+
+    def started(self, past: Sequence[IterationSummary]) -> None:
+        pass
 
     def stage(self, text: str, *, jobs: int) -> None:
         pass
@@ -86,6 +139,12 @@ class NullReporter:
         pass
 
     def iteration(self, summary: IterationSummary) -> None:
+        pass
+
+    def reported(self, summary: IterationSummary) -> None:
+        pass
+
+    def finished(self, state: RunState, result: Mapping[str, Any] | None) -> None:
         pass
 
     def log(self, text: str) -> None:

@@ -4,6 +4,8 @@ session, so that a whole stage transition commits or rolls back as one transacti
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from sqlalchemy.orm import Session
 
@@ -84,9 +86,7 @@ def record_pool(
     # demonstrators without a policy cannot be evaluated: their report episodes are their own,
     # stored with the run (orchestrator.demonstrators).
     policies = config.pool.policy_ranks()
-    evaluable = [
-        models[c.member.model_id] for c in plan.joins if c.member.member_rank in policies
-    ]
+    evaluable = [models[c.member.model_id] for c in plan.joins if c.member.member_rank in policies]
     new_report_jobs(
         session,
         config,
@@ -241,21 +241,48 @@ def record_result(
     best = next((it for it in run.iterations if it.chosen_model_id == run.best_model_id), None)
     if best is None or run.best_model_id is None:
         return reported
-    reference = repo.reference_members(session, run.id)
-    reports = features.report(session, [run.best_model_id, *(m.model_id for m in reference)])
-    if run.best_model_id not in reports or any(m.model_id not in reports for m in reference):
+    result = held_out_result(
+        session,
+        run.best_model_id,
+        run_id=run.id,
+        config=config,
+        features=features,
+        iteration=best.index,
+        selection_gamma=best.gamma,
+    )
+    if result is None:
         run.message = "no result: the result model or R has no report episode"
-        return reported
-    own, table = reports[run.best_model_id]
+    run.result = result
+    return reported
+
+
+def held_out_result(
+    session: Session,
+    model_id: int,
+    *,
+    run_id: int,
+    config: ExperimentConfig,
+    features: FeatureStore,
+    iteration: int,
+    selection_gamma: float | None,
+) -> dict[str, Any] | None:
+    """Model `model_id` on its report episodes against run `run_id`'s R (`summarise_result`),
+    in `features`' units and env; None when the model or a member of R has no report episode.
+    The run's result, and any model against any run's pool (results/figures.py)."""
+    reference = repo.reference_members(session, run_id)
+    reports = features.report(session, [model_id, *(m.model_id for m in reference)])
+    if model_id not in reports or any(m.model_id not in reports for m in reference):
+        return None
+    own, table = reports[model_id]
     # On the report episodes every evaluated member of R has (a demonstrator without a policy
     # is compared on its own episodes, however many: it does not shorten the result).
     policies = config.pool.policy_ranks()
     evaluated = [len(reports[m.model_id][0]) for m in reference if m.member_rank in policies]
     n = min([len(own), *evaluated])
-    run.result = summarise_result(
-        model_id=run.best_model_id,
-        iteration=best.index,
-        selection_gamma=best.gamma,
+    return summarise_result(
+        model_id=model_id,
+        iteration=iteration,
+        selection_gamma=selection_gamma,
         features=features.space.features,
         learner=own[:n],
         returns=table.returns[:n],
@@ -266,7 +293,6 @@ def record_result(
         tol=config.minsub.dominance_tol,
         seed=derive_seed(config.seed, "bootstrap"),
     )
-    return reported
 
 
 def read_update_inputs(

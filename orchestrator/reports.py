@@ -8,14 +8,14 @@ from sqlalchemy.orm import Session
 
 from db import repository as repo
 from db.models import Demonstrator, Iteration, Model, Run
-from db.states import IterationState, JobKind, ModelOrigin
+from db.states import EpisodePurpose, IterationState, JobKind, ModelOrigin
 
 
 def run_status(session: Session, run_id: int) -> dict[str, Any]:
     """The `status RUN_ID --json` object: the run's state and one entry per iteration."""
     run = repo.get_run(session, run_id)
     iterations = [iteration_status(it) for it in run.iterations]
-    return {
+    status = {
         "id": run.id,
         "name": run.name,
         "state": run.state,
@@ -34,6 +34,64 @@ def run_status(session: Session, run_id: int) -> dict[str, Any]:
         "result": run.result,
         "pool": reference_pool(session, run),
     }
+    extra_envs = list(run.config.get("extra_eval_envs", []))
+    if extra_envs:  # a run without them keeps the shape it always had
+        _add_extra_envs(session, status, extra_envs)
+    return status
+
+
+def _add_extra_envs(session: Session, status: dict[str, Any], env_ids: list[str]) -> None:
+    """Add to a `run_status` object the figures of the models it reports on each extra
+    evaluation env: `extra_eval_envs` (the env ids), and `extra_envs` (`{env_id: figures}`, see
+    `extra_env_figures`) in each iteration (its chosen learner, on its selection episodes; None
+    before the update), in each member of `pool` (R) and in `result` (on their held-out report
+    episodes, which every model of R and the result has)."""
+    iterations, members = status["iterations"], status["pool"]
+    chosen = [it["chosen_model"] for it in iterations if it["chosen_model"] is not None]
+    reported = [m["model"] for m in members if m["model"] is not None]
+    if status["result"]:
+        reported.append(status["result"]["model"])
+    on_selection = extra_env_figures(session, chosen, env_ids, held_out=False)
+    on_report = extra_env_figures(session, reported, env_ids, held_out=True)
+    status["extra_eval_envs"] = env_ids
+    for it in iterations:
+        model = it["chosen_model"]
+        it["extra_envs"] = None if model is None else on_selection[model]
+    for member in members:
+        member["extra_envs"] = None if member["model"] is None else on_report[member["model"]]
+    if status["result"]:
+        status["result"] = {**status["result"], "extra_envs": on_report[status["result"]["model"]]}
+
+
+def extra_env_figures(
+    session: Session, model_ids: list[int], env_ids: list[str], *, held_out: bool
+) -> dict[int, dict[str, dict[str, Any]]]:
+    """Per model and env: `return_mean` (the env's own return) and `fall_rate` (the share of
+    episodes that ended by failure) over its `episodes` stored episodes there, and which
+    (`purpose`): its selection episodes, or with `held_out` its report episodes wherever it has
+    some (a model of R still waiting for its report keeps its selection episodes). A model
+    without an episode on an env (a cost-table demonstrator) has `episodes` 0 and None."""
+    purposes = [EpisodePurpose.SELECTION] + ([EpisodePurpose.REPORT] if held_out else [])
+    figures = {m: {env_id: dict(_NO_EPISODES) for env_id in env_ids} for m in model_ids}
+    for env_id in env_ids:
+        for purpose in purposes:  # report episodes, read last, replace the selection ones
+            tables = repo.episodes_of(session, model_ids, env_id, purpose=purpose).by_model()
+            for model_id, table in tables.items():
+                figures[model_id][env_id] = {
+                    "purpose": purpose.value,
+                    "episodes": len(table),
+                    "return_mean": float(table.returns.mean()),
+                    "fall_rate": float(table.failed.mean()),
+                }
+    return figures
+
+
+_NO_EPISODES: dict[str, Any] = {
+    "purpose": None,
+    "episodes": 0,
+    "return_mean": None,
+    "fall_rate": None,
+}
 
 
 def iteration_status(it: Iteration) -> dict[str, Any]:
@@ -141,9 +199,7 @@ def _provenance(model: Model | None, demonstrator: Demonstrator | None) -> dict[
 def _member_names(run: Run) -> list[str]:
     """The names of R's members by rank, from the run's config (novices, then demonstrators)."""
     pool = run.config["pool"]
-    return [n["name"] for n in pool["novices"]] + [
-        d["name"] for d in pool.get("demonstrators", [])
-    ]
+    return [n["name"] for n in pool["novices"]] + [d["name"] for d in pool.get("demonstrators", [])]
 
 
 def reference_pool(session: Session, run: Run) -> list[dict[str, Any]]:
@@ -176,6 +232,79 @@ def candidate_features(session: Session, run_id: int) -> list[dict[str, Any]]:
         }
         for c in repo.done_candidates(session, run_id)
     ]
+
+
+def pareto_points(session: Session, run_id: int) -> dict[str, Any]:
+    """What `plot --pareto` draws: each updated iteration's chosen learner and each member of R
+    as mean normalised costs on F (`features`: {name: value}), with the run's `features`,
+    `best_model` and `tol` (`minsub.dominance_tol`, the slack of gamma's weak dominance).
+
+    Every point is a mean over the same seeds (common random numbers: on the cursor env the
+    first report seeds alone move a model's effort by a third). `episodes` says which:
+    `report` (held out, ALGORITHM.md section 7.1) when every one of these models has report
+    episodes, each then over the first `episode_count` of them, the count they all have
+    (`report_episodes`: what each iteration's report gamma compares); else `selection`, the
+    stored `models.features` over the `eval_episodes` selection seeds (a run with
+    `report_episodes = 0`, or one whose latest report is still running). A learner is its
+    chosen model, with its own features: under `combine = mean` the mixture drove the update."""
+    run = repo.get_run(session, run_id)
+    chosen = [
+        (it.index, it.chosen_model_id)
+        for it in run.iterations
+        if it.state == IterationState.UPDATED and it.chosen_model_id is not None
+    ]
+    members = pool_at(session, run_id, -1)
+    models = repo.models_by_id(session, [model for _, model in chosen])
+    learners = [
+        {"iteration": index, "model": model, "features": models[model].features}
+        for index, model in chosen
+    ]
+    reference = [
+        {"rank": m["rank"], "name": m["name"], "model": m["model"], "features": m["features"]}
+        for m in members
+    ]
+    points = learners + reference
+    held_out = _report_means(session, run, [p["model"] for p in points]) if learners else None
+    count = run.config["eval_episodes"]
+    if held_out is not None:
+        count, means = held_out
+        for point in points:
+            point["features"] = means[point["model"]]
+    return {
+        "run": run.id,
+        "env_id": run.env_id,
+        "features": list(run.features),
+        "episodes": "selection" if held_out is None else "report",
+        "episode_count": count,
+        "tol": run.config["minsub"]["dominance_tol"],
+        "best_model": run.best_model_id,
+        "learners": learners,
+        "reference": reference,
+    }
+
+
+def _report_means(
+    session: Session, run: Run, model_ids: list[int]
+) -> tuple[int, dict[int, dict[str, float]]] | None:
+    """The number n of report episodes every one of `model_ids` has on the run's env, and each
+    model's mean normalised features over its first n (report seed indices 0 to n - 1, the
+    same seeds for all); None when one of them has none."""
+    if not run.config.get("report_episodes"):  # only the result among the learners has any
+        return None
+    # Imported here: the feature space needs the env's adapter (gymnasium), which no other
+    # reading command loads.
+    from orchestrator.config import ExperimentConfig
+    from orchestrator.features import FeatureStore
+
+    store = FeatureStore.of_run(run, ExperimentConfig.model_validate(run.config))
+    reports = store.report(session, model_ids)
+    if set(model_ids) - set(reports):
+        return None
+    common = min(len(table) for _, table in reports.values())
+    return common, {
+        m: store.space.as_dict(features[table.seed_index < common].mean(axis=0))
+        for m, (features, table) in reports.items()
+    }
 
 
 def updated_iterations(status: dict[str, Any]) -> list[dict[str, Any]]:

@@ -13,6 +13,7 @@ same seed, and candidates of one iteration all face the same evaluation terrain.
 from __future__ import annotations
 
 import zlib
+from functools import cache
 
 import numpy as np
 
@@ -26,11 +27,14 @@ def derive_seed(run_seed: int, *path: int | str) -> int:
     return int(state[0] >> 1)
 
 
+@cache
 def eval_seeds(run_seed: int, episodes: int) -> tuple[int, ...]:
-    """The M common selection seeds of a run (ALGORITHM.md section 2)."""
+    """The M common selection seeds of a run (ALGORITHM.md section 2); derived once per
+    process (every job of a stage names them: 1,000 take 50 ms)."""
     return tuple(derive_seed(run_seed, "eval", m) for m in range(episodes))
 
 
+@cache
 def report_seeds(run_seed: int, episodes: int) -> tuple[int, ...]:
     """The held-out report seeds of a run (ALGORITHM.md section 7.1); the config refuses a run
     whose report seeds meet its selection seeds."""

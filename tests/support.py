@@ -4,22 +4,24 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shlex
 import shutil
 import signal
 import socket
+import sqlite3
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select, text
+from sqlalchemy import create_engine, select, text
 
-from db.engine import make_engine, session_scope
-from db.models import Iteration, Model, PoolEvent, Run
+from db.engine import make_engine, resolve_url, session_scope
+from db.models import Iteration, Job, Model, PoolEvent, Run
 from orchestrator.config import ExperimentConfig, build_config, preset_dict
 from orchestrator.dispatcher import TaskOutcome, execute_job
 
@@ -78,8 +80,7 @@ class InlineDispatcher:
         key, spec, parent = self.queue.pop(0)
         self.executions.append(key)
         if self.fail(key, self.executions.count(key)):
-            with _training_raises():
-                return [execute_job(key, spec, parent, None)]
+            return [execute_job(key, spec, parent, None, _diverge)]
         return [execute_job(key, spec, parent, None)]
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
@@ -91,22 +92,11 @@ class InlineDispatcher:
         return keys
 
 
-@contextmanager
-def _training_raises() -> Iterator[None]:
-    """Make the worker's training raise, as a NaN in the loss would."""
-    import orchestrator.dispatcher as dispatcher
-
-    def diverge(spec: Any, **_: Any) -> Any:
-        print("rollout 3: mean reward -inf")
-        warnings.warn("the policy's log-std overflowed", RuntimeWarning, stacklevel=1)
-        raise FloatingPointError("NaN in the policy loss (injected by the test)")
-
-    real = dispatcher.run_job
-    dispatcher.run_job = diverge
-    try:
-        yield
-    finally:
-        dispatcher.run_job = real
+def _diverge(spec: Any, **_: Any) -> Any:
+    """A training that raises, as a NaN in the loss would (the job a failing task runs)."""
+    print("rollout 3: mean reward -inf")
+    warnings.warn("the policy's log-std overflowed", RuntimeWarning, stacklevel=1)
+    raise FloatingPointError("NaN in the policy loss (injected by the test)")
 
 
 def free_port() -> int:
@@ -195,7 +185,7 @@ class RayNode:
             env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0"} | (env or {}),
             start_new_session=True,
         )
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # a busy machine starts a raylet slowly
         while time.monotonic() < deadline:
             try:
                 with socket.create_connection(("127.0.0.1", ready_port), timeout=1):
@@ -212,6 +202,25 @@ class RayNode:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait(timeout=30)
+
+
+def wait_for_nodes(address: str, count: int) -> None:
+    """Return once `count` nodes of the Ray cluster at `address` are alive. A node's ports open
+    before it has joined the cluster, seconds earlier on a busy machine, so a run started at once
+    may never see it. (A driver of its own, so that this process stays free of Ray.)"""
+    script = (
+        "import sys, time, ray\n"
+        "ray.init(address=sys.argv[1], log_to_driver=False)\n"
+        "while sum(node['Alive'] for node in ray.nodes()) < int(sys.argv[2]):\n"
+        "    time.sleep(0.5)\n"
+    )
+    subprocess.run(
+        [sys.executable, "-c", script, address, str(count)],
+        check=True,
+        capture_output=True,
+        timeout=180,
+        env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0"},
+    )
 
 
 def short_temp_dir() -> str:
@@ -237,3 +246,95 @@ def drive_inline(
         poll_interval=0.0,
     )
     return run_id, coordinator.drive()
+
+
+CLI = [sys.executable, "-m", "cli"]
+
+
+def minsub(
+    args: list[str], *, env: dict[str, str] | None = None, **kw: Any
+) -> subprocess.CompletedProcess[str]:
+    """`minsub-orch ARGS` in a process of its own, with `env` added to the environment."""
+    return subprocess.run(
+        [*CLI, *args],
+        # Ctrl-C must reach the coordinator even when the tests run in a background job, whose
+        # children inherit an ignored SIGINT.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        capture_output=True,
+        text=True,
+        env=os.environ | (env or {}),
+        timeout=300,
+        **kw,
+    )
+
+
+def job_snapshot(url: str) -> dict[tuple[str, int, int], tuple[str, int]]:
+    """Every job of the database by what it is: (kind, iteration, slot) -> (state, attempts)."""
+    with session_scope(make_engine(url)) as s:
+        return {
+            (j.kind, j.iteration, j.slot): (j.state, j.attempts) for j in s.scalars(select(Job))
+        }
+
+
+def integrity(url: str) -> str:
+    """SQLite's `PRAGMA integrity_check` of the database at `url`: "ok" when it is sound."""
+    with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
+        return str(conn.execute("PRAGMA integrity_check").fetchone()[0])
+
+
+def postgres_bin() -> Path | None:
+    """The newest installed PostgreSQL's server binaries (Debian's layout), or None."""
+    found = sorted(
+        Path("/usr/lib/postgresql").glob("*/bin"),
+        key=lambda p: [int(x) for x in p.parent.name.split(".") if x.isdigit()],
+    )
+    return found[-1] if found and (found[-1] / "initdb").exists() else None
+
+
+class PostgresServer:
+    """A throwaway PostgreSQL cluster on loopback, made and started as .ci/run does CI's
+    (`initdb`, `pg_ctl`; as the `postgres` user when running as root), which a test can stop and
+    start again under a run."""
+
+    def __init__(self, bin_dir: Path) -> None:
+        self.bin = bin_dir
+        self.port = free_port()
+        # Outside pytest's tmp_path, which the `postgres` user cannot enter.
+        self.folder = Path(tempfile.mkdtemp(prefix="minsub-pg-", dir="/tmp"))
+        self.data = self.folder / "data"
+        if os.geteuid() == 0:
+            shutil.chown(self.folder, "postgres")
+        self._as_server_user(["initdb", "-D", str(self.data), "-A", "trust", "-U", "minsub"])
+        self.start()
+
+    def _as_server_user(self, command: list[str]) -> None:
+        argv = [str(self.bin / command[0]), *command[1:]]
+        if os.geteuid() == 0:  # the server refuses to run as root
+            argv = ["su", "postgres", "-c", shlex.join(argv)]
+        subprocess.run(argv, check=True, capture_output=True, timeout=120)
+
+    def start(self) -> None:
+        options = f"-p {self.port} -k {self.folder} -c listen_addresses=127.0.0.1 -c fsync=off"
+        log = str(self.folder / "server.log")
+        self._as_server_user(
+            ["pg_ctl", "-D", str(self.data), "-w", "-l", log, "-o", options, "start"]
+        )
+
+    def stop(self, mode: str = "fast") -> None:
+        self._as_server_user(["pg_ctl", "-D", str(self.data), "-w", "-m", mode, "stop"])
+
+    def database(self, name: str) -> str:
+        """A new, empty database's URL."""
+        admin = create_engine(resolve_url(self.url("postgres")), isolation_level="AUTOCOMMIT")
+        with admin.connect() as conn:
+            conn.execute(text(f"CREATE DATABASE {name}"))
+        admin.dispose()
+        return self.url(name)
+
+    def url(self, database: str) -> str:
+        return f"postgresql://minsub@127.0.0.1:{self.port}/{database}"
+
+    def remove(self) -> None:
+        with contextlib.suppress(subprocess.CalledProcessError):
+            self.stop("immediate")
+        shutil.rmtree(self.folder, ignore_errors=True)

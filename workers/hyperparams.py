@@ -28,6 +28,7 @@ action noise). Schedules are written as in the zoo: `"lin_3e-4"` decays linearly
 from __future__ import annotations
 
 import copy
+import functools
 import inspect
 import json
 import math
@@ -186,8 +187,10 @@ DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+@functools.cache
 def allowed_keys(algo: str) -> frozenset[str]:
-    """The hyperparameter names `algo` accepts: its SB3 constructor's, plus `EXTRA_KEYS`."""
+    """The hyperparameter names `algo` accepts: its SB3 constructor's, plus `EXTRA_KEYS` (read
+    once: every spec checks its overrides, and `inspect.signature` takes 0.1 ms a call)."""
     params = inspect.signature(ALGORITHMS[algo].__init__).parameters
     return frozenset(params) - _RESERVED | EXTRA_KEYS
 

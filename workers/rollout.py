@@ -5,12 +5,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
 from workers.envs import adapter_for, horizon
-from workers.models import LoadedModel
+
+if TYPE_CHECKING:  # torch: an `EpisodeRecord` unpickles without it (workers.outcome)
+    from workers.models import LoadedModel
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,13 @@ hyperparameters (defaults resolved, so that a changed default never matches and 
 default always does), the parent named by its artifact hash (not this database's row id), and
 the versions of the libraries that train (an upgrade trains again), and the evaluation protocol
 (`EVALUATION_PROTOCOL`: a change of how episodes run evaluates again). Where a training saves
-(`checkpoint_dir`, `checkpoint_every`) is not what it is, and is left out. A training's own
-identity (`TrainSpec.identity`, the same definition without the evaluation) names its checkpoints.
+(`checkpoint_dir`, `checkpoint_every`) and logs (`tensorboard_dir`) is not what it is, and is
+left out. A training's own identity (`TrainSpec.identity`, the same definition without the
+evaluation) names its checkpoints.
+
+Importing this module, or unpickling a spec, loads no torch or stable-baselines3 (they are imported
+where a spec is validated or keyed), so that a Ray task that does not train stays light
+(`workers.outcome`).
 """
 
 from __future__ import annotations
@@ -26,10 +31,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from workers import hyperparams as hp_mod
 from workers.envs import adapter_for
-from workers.hyperparams import ALGORITHMS
-from workers.models import model_hash, read_meta
 
 _MAX_SEED = 2**31 - 1
 _TRAINING_LIBRARIES = ("minsub-orch", "torch", "stable-baselines3", "gymnasium", "numpy")
@@ -85,11 +87,14 @@ class TrainSpec:
     checkpoint_dir: str | None = None  # periodic checkpoints; resume from the latest if present
     checkpoint_every: int = 0  # timesteps; 0 = off; `train` needs `checkpoint_dir` when on
     # (a stored job's spec names the period; where an attempt checkpoints is decided at dispatch)
-    tensorboard_dir: str | None = None
+    tensorboard_dir: str | None = None  # SB3's TensorBoard logs go here (not identity)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.algo, str) or self.algo not in ALGORITHMS:
-            raise ValueError(f"algo: unknown algorithm {self.algo!r}; known: {sorted(ALGORITHMS)}")
+        from workers import hyperparams as hp_mod
+
+        if not isinstance(self.algo, str) or self.algo not in hp_mod.ALGORITHMS:
+            known = sorted(hp_mod.ALGORITHMS)
+            raise ValueError(f"algo: unknown algorithm {self.algo!r}; known: {known}")
         if not isinstance(self.env_id, str):
             raise ValueError(f"env_id: must be a string, got {self.env_id!r}")
         try:
@@ -116,6 +121,8 @@ class TrainSpec:
 
     def resolved_hyperparams(self) -> dict[str, Any]:
         """The effective hyperparameters: defaults for (algo, env_id), then `hyperparams`."""
+        from workers import hyperparams as hp_mod
+
         return hp_mod.resolve(self.algo, self.env_id, self.hyperparams)
 
     def _what(self, parent_hash: str | None) -> dict[str, Any]:
@@ -132,6 +139,8 @@ class TrainSpec:
 
     def identity(self) -> str:
         """sha256 of what this training computes (module docstring); names its checkpoints."""
+        from workers.models import model_hash
+
         return _identity(self._what(None if self.parent is None else model_hash(self.parent)))
 
 
@@ -153,6 +162,8 @@ def _check_weights(weights: object, components: Sequence[str]) -> dict[str, floa
 
 
 def _check_parent(parent: object, algo: str) -> None:
+    from workers.models import read_meta
+
     if not isinstance(parent, bytes):
         raise ValueError(f"parent: must be model bytes, got {type(parent).__name__}")
     try:
@@ -232,9 +243,16 @@ class JobSpec:
         }
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any], *, checkpoint_dir: str | None = None) -> JobSpec:
+    def from_json(
+        cls,
+        data: Mapping[str, Any],
+        *,
+        checkpoint_dir: str | None = None,
+        tensorboard_dir: str | None = None,
+    ) -> JobSpec:
         """A stored spec, with where this attempt checkpoints (used when `checkpoint_every` is
-        on). The parent's bytes are not stored: see `with_parent`."""
+        on) and where its training writes TensorBoard logs (None: none). Neither is part of the
+        job's key. The parent's bytes are not stored: see `with_parent`."""
         common = {
             "eval_seeds": tuple(data["eval_seeds"]),
             "eval_env_ids": tuple(data["eval_env_ids"]),
@@ -253,6 +271,7 @@ class JobSpec:
             hyperparams=data["hyperparams"],
             checkpoint_dir=checkpoint_dir if every else None,
             checkpoint_every=every,
+            tensorboard_dir=tensorboard_dir,
         )
         return cls(train=train, **common)
 

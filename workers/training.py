@@ -47,6 +47,7 @@ from workers.envs import WeightedReward, adapter_for, make
 from workers.hyperparams import ALGORITHMS
 from workers.models import LoadedModel, dump_model, load_model, model_hash, read_meta, read_norm
 from workers.models import read_parameters as _read_parameters
+from workers.outcome import JobResult, TaskOutcome
 from workers.rollout import EpisodeRecord, run_episode
 from workers.specs import JobSpec, TrainSpec, training_versions
 
@@ -77,37 +78,6 @@ class TrainOutput:
     timesteps: int
     seconds: float
     resumed_from: int = 0  # timesteps of the checkpoint this training resumed from (0: none)
-
-
-@dataclass(frozen=True)
-class JobResult:
-    """A job's outcome: the trained model (None for an evaluation-only job) and its episodes."""
-
-    model: bytes | None = field(repr=False)
-    model_hash: str | None
-    timesteps: int
-    episodes: tuple[EpisodeRecord, ...]
-    train_seconds: float
-    eval_seconds: float
-    resumed_from: int = 0
-    """timesteps of the checkpoint the training continued from (0: it started from step 0)"""
-
-
-@dataclass(frozen=True)
-class TaskOutcome:
-    """What a dispatched job sends back: the result, or the error with its traceback; plain
-    data, never a database handle. Times are the worker's own clock (epoch seconds)."""
-
-    key: int
-    result: JobResult | None
-    error: str | None
-    traceback: str | None
-    host: str
-    node_id: str | None
-    started_at: float
-    finished_at: float
-    log_tail: str | None = None
-    """a failed task's last printed, logged or warned lines"""
 
 
 @contextmanager

@@ -179,6 +179,8 @@ BAD_LAUNCHES = {
         None,
         "not a table",
     ),
+    "unknown --tracker": (["--tracker", "wandb"], None, "'wandb' is not one of tensorboard"),
+    "unknown tracker in the config": (["--set", 'trackers=["wandb"]'], None, "trackers"),
     "nobody at --address": (
         ["--preset", "smoke", "--address", "127.0.0.1:{port}"],
         None,

@@ -19,9 +19,10 @@ from tests.support import drive_inline, tiny_config
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAINING_STACK = ("torch", "ray", "stable_baselines3", "gymnasium")
-ALSO_UNNEEDED = ("alembic", "scipy", "matplotlib", "workers")
+ALSO_UNNEEDED = ("alembic", "scipy", "matplotlib", "workers", "mlflow", "tensorboard")
 """Not the training stack, but not needed to read either: the schema check reads the version
-table itself (Alembic is for upgrades), and no reading command plots or computes intervals."""
+table itself (Alembic is for upgrades), no reading command plots or computes intervals, and the
+trackers import their packages when a drive starts them."""
 
 READING_MODULES = (
     "cli.app",
@@ -59,13 +60,9 @@ def finished_db(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(db)
 
 
-def test_reading_commands_import_no_training_stack(finished_db: str) -> None:
-    commands = [
-        ["status", "--db", finished_db],
-        ["status", "1", "--json", "--db", finished_db],
-        ["pool", "1", "--db", finished_db],
-        ["sql", "SELECT * FROM iteration_summary", "--format", "csv", "--db", finished_db],
-    ]
+def loaded_by(commands: list[list[str]]) -> dict[str, list[str]]:
+    """The modules a fresh interpreter holds after importing `READING_MODULES`
+    (`on_import`), and after running `commands` too (`after_commands`)."""
     done = subprocess.run(
         [sys.executable, "-c", PROBE.format(modules=READING_MODULES, commands=commands)],
         cwd=ROOT,
@@ -74,8 +71,30 @@ def test_reading_commands_import_no_training_stack(finished_db: str) -> None:
         check=True,
         env=os.environ | {"PYTHONPATH": str(ROOT)},
     )
-    loaded = json.loads(done.stdout.splitlines()[-1])
-    for stage, modules in loaded.items():
+    loaded: dict[str, list[str]] = json.loads(done.stdout.splitlines()[-1])
+    return loaded
+
+
+def test_reading_commands_import_no_training_stack(finished_db: str) -> None:
+    commands = [
+        ["status", "--db", finished_db],
+        ["status", "1", "--json", "--db", finished_db],
+        ["pool", "1", "--db", finished_db],
+        ["sql", "SELECT * FROM iteration_summary", "--format", "csv", "--db", finished_db],
+    ]
+    for stage, modules in loaded_by(commands).items():
         roots = {name.partition(".")[0] for name in modules}
         assert not roots & set(TRAINING_STACK), (stage, sorted(roots & set(TRAINING_STACK)))
         assert not roots & set(ALSO_UNNEEDED), (stage, sorted(roots & set(ALSO_UNNEEDED)))
+
+
+def test_plot_imports_no_torch_sb3_ray_or_scipy(finished_db: str, tmp_path: Path) -> None:
+    """`plot` loads matplotlib, and `--pareto` on held-out episodes the env adapters (gymnasium:
+    their rate components make the features), but nothing that trains."""
+    commands = [
+        ["plot", "1", "-o", str(tmp_path / "run.png"), "--db", finished_db],
+        ["plot", "1", "--pareto", "-o", str(tmp_path / "pareto.png"), "--db", finished_db],
+    ]
+    roots = {name.partition(".")[0] for name in loaded_by(commands)["after_commands"]}
+    assert (tmp_path / "pareto.png").exists() and "matplotlib" in roots
+    assert not roots & {"torch", "ray", "stable_baselines3", "scipy"}

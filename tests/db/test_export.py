@@ -8,10 +8,13 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from sqlalchemy import text
 from typer.testing import CliRunner
 
 from cli.app import app
+from db.engine import make_engine
 from db.models import Base
+from db.schema import current_revision, head_revision, upgrade
 from tests.support import drive_inline, tiny_config
 
 runner = CliRunner()
@@ -71,3 +74,23 @@ def test_an_existing_target_is_refused(finished_db: Path, tmp_path: Path) -> Non
     result = runner.invoke(app, ["db", "export", str(out), "--db", str(finished_db)])
     assert result.exit_code == 2 and "exists" in result.output
     assert out.read_bytes() == b"mine"
+
+
+def test_an_older_database_exports_at_the_head_and_stays_as_it_is(tmp_path: Path) -> None:
+    old = tmp_path / "old.db"
+    engine = make_engine(f"sqlite:///{old}")
+    upgrade(engine, revision="0006")
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO runs (config, seed, env_id, features, versions, state, created_at, "
+                "updated_at) VALUES ('{}', 7, 'x', '[]', '{}', 'done', '2026-01-01', '2026-01-01')"
+            )
+        )
+    out = tmp_path / "slim.db"
+    _read("db", "export", str(out), "--db", str(old))
+    assert current_revision(engine) == "0006"
+    copy = make_engine(f"sqlite:///{out}")
+    assert current_revision(copy) == head_revision()
+    with copy.connect() as conn:
+        assert conn.execute(text("SELECT seed, state FROM runs")).all() == [(7, "done")]

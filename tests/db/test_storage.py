@@ -1,46 +1,21 @@
 """Storage contract tests, run against every backend: SQLite always, PostgreSQL where
-`MINSUB_TEST_POSTGRES_URL` names a server (CI starts one)."""
+`MINSUB_TEST_POSTGRES_URL` names a server (CI starts one; the `url` fixture is in conftest.py)."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
-import os
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from sqlalchemy import create_engine, exc, inspect, select, text
+from sqlalchemy import exc, inspect, select, text
 
-from db.engine import is_sqlite, make_engine, make_readonly_engine, resolve_url, session_scope
+from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
 from db.models import Job, Run, RunLock, utcnow
 from db.repository import STALE_AFTER, RunLockedError, acquire_lock, heartbeat, release_lock
 from db.schema import SchemaError, check_schema, head_revision, upgrade
 from db.views import views_for
-
-
-def _postgres_url() -> str | None:
-    return os.environ.get("MINSUB_TEST_POSTGRES_URL")
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'contract.db'}"
-        return
-    base = _postgres_url()
-    if not base:
-        pytest.skip("MINSUB_TEST_POSTGRES_URL is not set")
-    name = f"minsub_test_{uuid.uuid4().hex[:8]}"
-    admin = create_engine(resolve_url(base), isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f"CREATE DATABASE {name}"))
-    yield base.rsplit("/", 1)[0] + f"/{name}"
-    with admin.connect() as conn:
-        conn.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
-    admin.dispose()
 
 
 def _run(session_url: str) -> int:
@@ -62,6 +37,7 @@ def test_upgrade_creates_every_table_and_view(url: str) -> None:
         "jobs",
         "models",
         "episodes",
+        "episode_arrays",
         "pool_events",
         "support_sets",
         "run_locks",

@@ -7,45 +7,63 @@ names components of the run's env; a component it leaves out costs 0. Every epis
 success halfway to the horizon, so no length padding applies (ALGORITHM.md section 1) and a
 model's normalised features are exactly its scripted costs over the run's scales.
 
-A training job's model is a unique fake, `b"scripted:<job id>"`: the coordinator writes
-artifacts and names them by the hash it is given, it never loads them on this path. A parent
-handed to `submit` is such a fake, so a test can see which model a job warm-starts from
-(`Submission.parent_key`). An evaluation-only job (a held-out report, `spec.train is None`)
-gets `report(...)`'s costs when a `report` script is given, else the costs of the model it
-evaluates, repeated over its seeds.
+A training job's model is a unique fake (`fake_model`): an artifact in the project's format whose
+only tensor is the job's id, so that the coordinator checks its hash as any artifact's before it
+hands it on, and never needs to load it. A parent handed to `submit` is such a fake, so a test
+can see which model a job warm-starts from (`Submission.parent_key`). An evaluation-only job (a
+held-out report, `spec.train is None`) gets `report(...)`'s costs when a `report` script is given,
+else the costs of the model it evaluates, repeated over its seeds.
 """
 
 from __future__ import annotations
 
-import hashlib
+import io
+import json
 import time
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import torch
 from sqlalchemy import Engine
 
 from db.engine import session_scope
 from db.models import Job, Model
 from workers.envs import adapter_for, horizon
+from workers.models import FORMAT, model_hash, read_meta
 from workers.training import EpisodeRecord, JobResult, TaskOutcome
 
 Costs = Mapping[str, float]
 Script = Callable[[str, int, int, tuple[int, ...]], Sequence[Costs]]
 
-_PREFIX = b"scripted:"
-
 
 def fake_model(key: int) -> bytes:
-    """The model bytes of job `key`."""
-    return _PREFIX + str(key).encode()
+    """The model bytes of job `key`: `meta.json` names it, and its SB3 zip holds one tensor."""
+    tensor = io.BytesIO()
+    torch.save({"key": torch.tensor(key)}, tensor)
+    entries = {"meta.json": json.dumps({"format": FORMAT, "scripted": key}).encode()}
+    entries["sb3.zip"] = _zip({"policy.pth": tensor.getvalue()})
+    return _zip(entries)
+
+
+def _zip(entries: Mapping[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return buffer.getvalue()
 
 
 def key_of(model: object) -> int | None:
     """The job id whose fake model `model` is (None for anything else)."""
-    if isinstance(model, bytes) and model.startswith(_PREFIX):
-        return int(model[len(_PREFIX) :])
-    return None
+    if not isinstance(model, bytes):
+        return None
+    try:
+        key = read_meta(model).get("scripted")
+    except ValueError:  # not an artifact
+        return None
+    return key if isinstance(key, int) else None
 
 
 @dataclass(frozen=True)
@@ -157,7 +175,7 @@ class ScriptedDispatcher:
         digest: str | None = None
         if train is not None:
             model = fake_model(entry.key)
-            digest = hashlib.sha256(model).hexdigest()
+            digest = model_hash(model)
         result = JobResult(
             model=model,  # None for an evaluation-only job
             model_hash=digest,

@@ -1,9 +1,9 @@
-"""A real two-node Ray cluster on loopback: both nodes run tasks, and losing the worker node
-mid-run costs nothing but time (docs/CLUSTER.md).
+"""A real three-node Ray cluster on loopback: every node runs tasks, and losing a worker node
+while an iteration's candidates train costs nothing but time (docs/CLUSTER.md).
 
 The nodes are started with the same `ray start` commands as docker/entrypoint.sh, each in its own
 process session so that killing one kills that node alone. Ray takes a worker node's temporary
-folder from its head, so the second node shares the head's `--temp-dir`.
+folder from its head, so the worker nodes share the head's `--temp-dir`.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from db.models import utcnow
 from orchestrator.config import config_to_toml
 from tests.support import (
     RayNode,
@@ -28,18 +29,21 @@ from tests.support import (
     free_port,
     short_temp_dir,
     tiny_config,
+    wait_for_nodes,
 )
 
 pytestmark = [pytest.mark.slow, pytest.mark.cluster]
 
 ENV = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
 DONE_NODES = "SELECT DISTINCT node_id FROM jobs WHERE state = 'done' AND node_id IS NOT NULL"
+CANDIDATES_TRAINING = "SELECT count(*) FROM jobs WHERE kind = 'candidate' AND state = 'running'"
+NODES_AFTER = "SELECT DISTINCT node_id FROM jobs WHERE worker_started_at > ?"
 
 
 @pytest.fixture
-def two_nodes() -> Iterator[tuple[str, RayNode]]:
-    """(address, the worker node); both nodes are stopped also when the test fails."""
-    port, worker_port = free_port(), free_port()
+def three_nodes() -> Iterator[tuple[str, RayNode]]:
+    """(address, one of the two worker nodes); every node is stopped also when the test fails."""
+    port = free_port()
     temp = short_temp_dir()
     nodes: list[RayNode] = []
     try:
@@ -56,17 +60,19 @@ def two_nodes() -> Iterator[tuple[str, RayNode]]:
                 ready_port=port,
             )
         )
-        nodes.append(
-            RayNode(
-                [
-                    f"--address=127.0.0.1:{port}",
-                    "--num-cpus=1",
-                    "--node-ip-address=127.0.0.1",
-                    f"--node-manager-port={worker_port}",
-                ],
-                ready_port=worker_port,
+        for worker_port in (free_port(), free_port()):
+            nodes.append(
+                RayNode(
+                    [
+                        f"--address=127.0.0.1:{port}",
+                        "--num-cpus=1",
+                        "--node-ip-address=127.0.0.1",
+                        f"--node-manager-port={worker_port}",
+                    ],
+                    ready_port=worker_port,
+                )
             )
-        )
+        wait_for_nodes(f"127.0.0.1:{port}", len(nodes))
         yield f"127.0.0.1:{port}", nodes[1]
     finally:
         for node in reversed(nodes):
@@ -74,10 +80,10 @@ def two_nodes() -> Iterator[tuple[str, RayNode]]:
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_a_run_on_two_nodes_survives_losing_the_worker_node(
-    two_nodes: tuple[str, RayNode], tmp_path: Path
+def test_a_run_on_three_nodes_survives_losing_a_worker_node_mid_iteration(
+    three_nodes: tuple[str, RayNode], tmp_path: Path
 ) -> None:
-    address, worker = two_nodes
+    address, worker = three_nodes
     config = tiny_config(iterations=3)
     reference_url = f"sqlite:///{tmp_path / 'reference.db'}"
     assert drive_inline(reference_url, config, tmp_path / "ref") == (1, "done")
@@ -96,7 +102,7 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
             "--address",
             address,
             "--workers",
-            "2",
+            "3",
             "--db",
             str(db),
             "--storage",
@@ -109,15 +115,20 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     )
     try:
         nodes: set[str] = set()
-        deadline = time.monotonic() + 180
-        while len(nodes) < 2 and time.monotonic() < deadline and launch.poll() is None:
+        training = 0
+        deadline = time.monotonic() + 300
+        while (len(nodes) < 3 or not training) and time.monotonic() < deadline:
+            assert launch.poll() is None, "the run ended before the kill"
             time.sleep(0.5)
             if db.exists():
                 with sqlite3.connect(db) as conn, contextlib.suppress(sqlite3.OperationalError):
                     # the file exists a moment before its migrations have made the tables
                     nodes = {row[0] for row in conn.execute(DONE_NODES)}
-        assert len(nodes) == 2, "both nodes ran tasks before the kill"
+                    training = conn.execute(CANDIDATES_TRAINING).fetchone()[0]
+        assert len(nodes) == 3, "every node ran tasks before the kill"
+        assert training, "the kill comes while candidates train"
         worker.kill()
+        killed_at = utcnow()
         out, err = launch.communicate(timeout=600)
     finally:
         if launch.poll() is None:
@@ -127,3 +138,6 @@ def test_a_run_on_two_nodes_survives_losing_the_worker_node(
     with sqlite3.connect(db) as conn:
         unplaced = conn.execute("SELECT count(*) FROM jobs WHERE host IS NULL OR node_id IS NULL")
         assert unplaced.fetchone() == (0,)
+        # The tasks started after the kill ran on the two nodes left (the lost one's among them).
+        after = {row[0] for row in conn.execute(NODES_AFTER, (killed_at.isoformat(" "),))}
+    assert after and after < nodes

@@ -7,11 +7,7 @@ Each coordinator is a real `minsub-orch` process on a Ray cluster shared by this
 
 from __future__ import annotations
 
-import os
 import signal
-import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -21,27 +17,9 @@ from sqlalchemy import select
 from db.engine import make_engine, session_scope
 from db.models import Job
 from orchestrator.config import config_to_toml
-from tests.support import final_state, tiny_config
+from tests.support import final_state, integrity, job_snapshot, minsub, tiny_config
 
 pytestmark = pytest.mark.slow
-
-CLI = [sys.executable, "-m", "cli"]
-
-
-def minsub(
-    args: list[str], *, env: dict[str, str] | None = None, **kw: Any
-) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*CLI, *args],
-        # Ctrl-C must reach the coordinator even when the tests run in a background job, whose
-        # children inherit an ignored SIGINT.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-        capture_output=True,
-        text=True,
-        env=os.environ | (env or {}),
-        timeout=300,
-        **kw,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -72,18 +50,6 @@ def reference(
     )
     assert done.returncode == 0, done.stdout + done.stderr
     return final_state(url, 1)
-
-
-def job_snapshot(url: str) -> dict[tuple[str, int, int], tuple[str, int]]:
-    with session_scope(make_engine(url)) as s:
-        return {
-            (j.kind, j.iteration, j.slot): (j.state, j.attempts) for j in s.scalars(select(Job))
-        }
-
-
-def integrity(url: str) -> str:
-    with sqlite3.connect(url.removeprefix("sqlite:///")) as conn:
-        return str(conn.execute("PRAGMA integrity_check").fetchone()[0])
 
 
 @pytest.mark.parametrize(

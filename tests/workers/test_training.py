@@ -10,13 +10,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from workers.envs import adapter_for, register_adapter
-from workers.envs.cursor import CURSOR_ADAPTER
+from tests.extra_env import WIDE_CURSOR, register_wide_cursor
+from workers.envs import adapter_for
 from workers.models import load_model, read_meta
 from workers.training import (
     EpisodeRecord,
@@ -31,23 +30,11 @@ from workers.training import (
 )
 
 CURSOR = "minsub/CursorPointing-v0"
-WIDE = "minsub/CursorPointingWide-v0"  # an extra evaluation env with the same spaces
+WIDE = WIDE_CURSOR  # an extra evaluation env with the same spaces
 SEEDS = (11, 12, 13)
 # PPO on the cursor env: 2 envs x 128 steps = 256 timesteps per rollout.
 
-
-def _register_wide() -> None:
-    if WIDE not in gym.registry:
-        gym.register(
-            id=WIDE,
-            entry_point="workers.envs.cursor:CursorPointingEnv",
-            max_episode_steps=60,
-            kwargs={"target_radius": 0.2},
-        )
-    register_adapter(WIDE, CURSOR_ADAPTER, replace=True)
-
-
-_register_wide()
+register_wide_cursor()
 
 
 def _spec(**kw: Any) -> TrainSpec:

@@ -35,9 +35,7 @@ def upgrade() -> None:
     # Every episode stored before this revision ran on the selection seeds.
     with op.batch_alter_table("episodes", schema=None) as batch_op:
         batch_op.add_column(
-            sa.Column(
-                "purpose", sa.String(length=20), nullable=False, server_default="selection"
-            )
+            sa.Column("purpose", sa.String(length=20), nullable=False, server_default="selection")
         )
     with op.batch_alter_table("iterations", schema=None) as batch_op:
         for name, type_ in _ITERATION_COLUMNS:

@@ -1,0 +1,388 @@
+"""Orchestration cost at scale: the synthetic job stream through the real coordinator.
+
+The tasks are `bench/synthetic.py`'s: they sleep for the task time and return a plausible
+result (an artifact of a trained model's size, M = 10 BipedalWalker episodes); everything from
+submission to the stored result and the MinSub update is the real code path (`Coordinator`,
+`JobRunner`, `RayDispatcher`, the database). No training happens: the figures isolate what
+orchestration costs.
+
+One local Ray with as many logical CPUs as the most workers asked for. `--runs` lists plans
+`W,S,T,I`: W workers, S candidates per iteration of T seconds each, I iterations. For each
+repeat and each plan (interleaved), a fresh database and one run, at most W tasks in flight.
+Per iteration it prints the wall time over (sum of task times / W), the results per second, the
+dispatch latency (from `_submit` returning to the task's start in its worker), the latency from
+a task's end (its worker's clock, `jobs.worker_finished_at`) to its result committed, the
+coordinator's time per result (`JobRunner._store`) and per submission (`_reuse` + `_submit`),
+timed by wrappers set here, and the coordinator thread's CPU time per result.
+
+    python bench/bench_scale.py --runs 2,2,20,2 16,16,20,2 64,64,20,2 --repeats 3
+    python bench/bench_scale.py --runs 2,1024,0.001,1 16,1024,0.001,1 64,1024,2,1 \
+        64,1024,0.001,1 --repeats 3 --profile /tmp/saturated.prof  # 1 ms: the coordinator's rate
+    python bench/bench_scale.py --runs ... --db postgresql://user@host:port/postgres
+
+`--profile` runs the last plan once more under cProfile (not counted) and prints its top entries.
+`--db` names a PostgreSQL server (a database `bench_scale_<pid>_<n>` is created for each run and
+dropped after); without it each run gets a fresh SQLite file in a temporary folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import pstats
+import shutil
+import statistics
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import ray
+from bench_overhead import IterationTime, iteration_times
+from sqlalchemy import Engine, make_url, text
+from synthetic import STEPS_PER_SECOND, artifact, make_template, synthetic_job
+
+from db.engine import make_engine
+from db.open import open_writable
+from db.states import RunState
+from orchestrator.artifacts import read_artifact, write_artifact
+from orchestrator.config import ExperimentConfig, build_config
+from orchestrator.coordinator import Coordinator, create_run
+from orchestrator.dispatcher import RayDispatcher, init_ray
+from workers.training import TaskOutcome
+
+
+def synthetic_config(*, candidates: int, task_seconds: float, iterations: int) -> ExperimentConfig:
+    """The paper preset (BipedalWalker, M = 10 selection episodes, trajectory demonstrations,
+    4 novices) with `candidates` per iteration of `task_seconds` each, and what keeps the stream
+    to its candidates: no per-iteration reports, a 10-episode final report, novices of 1 s, no
+    early stop. No warm start: a warm-started spec is validated on the worker against its
+    parent's metadata and SB3's hyperparameters, which would load the training stack into every
+    task process. Left out with it: per submission, reading the parent's artifact and checking
+    its hash (`verify_seconds` times it), and one `ray.put` of it per iteration."""
+    return build_config(
+        preset="paper",
+        overrides={
+            "name": f"synthetic-{candidates}x{task_seconds:g}s",
+            "candidates": candidates,
+            "min_candidates": 1,
+            "iterations": iterations,
+            "candidate_timesteps": max(1, round(task_seconds * STEPS_PER_SECOND)),
+            "warm_start": False,
+            "report_episodes": 0,
+            "final_report_episodes": 10,
+            "patience": iterations + 1,
+            "pool": {"timesteps": STEPS_PER_SECOND},
+        },
+    )
+
+
+@dataclass(frozen=True)
+class Stage:
+    cpu: float
+    """the coordinator thread's CPU seconds (`time.thread_time`): what load inflates least"""
+    results: int
+    """outcomes stored"""
+
+
+@dataclass
+class Timings:
+    """What the wrappers saw during one run, per job id where there is one."""
+
+    seconds: dict[str, dict[int, float]] = field(default_factory=dict)
+    """`_store`, `_reuse`, `_submit`: job id -> seconds inside (its last call)"""
+    latency: dict[int, float] = field(default_factory=dict)
+    """job id -> seconds from its task's end to its result committed"""
+    dispatch: dict[int, float] = field(default_factory=dict)
+    """job id -> seconds from its submission (`_submit` returned) to its task's start"""
+    submitted: dict[int, float] = field(default_factory=dict)
+    update: list[float] = field(default_factory=list)
+    """seconds inside each `_apply_update`"""
+    stages: list[Stage] = field(default_factory=list)
+    """each `JobRunner.run` call, in order: the pool, then one per iteration, then the end"""
+
+    def wrap(self, runner: Any) -> None:
+        """Time `runner`'s `_store`, `_reuse` and `_submit` per job, and each `run` (a stage)."""
+        for name in ("_reuse", "_submit"):
+            self._time_per_job(runner, name)
+        submit: Callable[[int], str] = runner._submit
+
+        def noted_submit(job_id: int) -> str:
+            label = submit(job_id)
+            self.submitted[job_id] = time.time()
+            return label
+
+        runner._submit = noted_submit
+        store: Callable[[TaskOutcome], Any] = runner._store
+        run: Callable[..., None] = runner.run
+        self.seconds["_store"] = {}
+
+        def timed_store(outcome: TaskOutcome) -> Any:
+            start = time.perf_counter()
+            state = store(outcome)
+            self.seconds["_store"][outcome.key] = time.perf_counter() - start
+            self.latency[outcome.key] = time.time() - outcome.finished_at
+            self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
+            return state
+
+        def timed_run(*args: Any, **kwargs: Any) -> None:
+            cpu, stored = time.thread_time(), len(self.latency)
+            run(*args, **kwargs)
+            self.stages.append(Stage(time.thread_time() - cpu, len(self.latency) - stored))
+
+        runner._store, runner.run = timed_store, timed_run
+
+    def _time_per_job(self, runner: Any, name: str) -> None:
+        inner: Callable[[int], Any] = getattr(runner, name)
+        seconds = self.seconds.setdefault(name, {})
+
+        def timed(job_id: int) -> Any:
+            start = time.perf_counter()
+            try:
+                return inner(job_id)
+            finally:
+                seconds[job_id] = time.perf_counter() - start
+
+        setattr(runner, name, timed)
+
+    def wrap_update(self, coordinator: Any) -> None:
+        apply: Callable[..., None] = coordinator._apply_update
+
+        def timed(*args: Any) -> None:
+            start = time.perf_counter()
+            apply(*args)
+            self.update.append(time.perf_counter() - start)
+
+        coordinator._apply_update = timed
+
+
+class Barrier:
+    """A counter the warm-up tasks wait on (a Ray actor)."""
+
+    def __init__(self) -> None:
+        self.arrived = 0
+
+    def arrive(self) -> int:
+        self.arrived += 1
+        return self.arrived
+
+    def count(self) -> int:
+        return self.arrived
+
+
+def start_workers(n: int) -> None:
+    """Start `n` worker processes at once and import the task's modules in each (Ray starts a
+    few processes at a time: without this the first runs would time worker start-up)."""
+
+    def arrive(barrier: Any) -> None:
+        import synthetic  # noqa: F401
+
+        import orchestrator.dispatcher  # noqa: F401  (what a synthetic task imports)
+
+        ray.get(barrier.arrive.remote())
+        while ray.get(barrier.count.remote()) < n:
+            time.sleep(0.2)
+
+    barrier = ray.remote(num_cpus=0)(Barrier).remote()
+    ray.get([ray.remote(num_cpus=1)(arrive).remote(barrier) for _ in range(n)])
+
+
+@contextmanager
+def fresh_database(server: str | None, n: int) -> Iterator[str]:
+    """A URL of an empty database: a new SQLite file, or a new database on `server`."""
+    if server is None:
+        folder = tempfile.mkdtemp(prefix="bench-scale-db-")
+        try:
+            yield f"sqlite:///{folder}/minsub.db"
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        return
+    name = f"bench_scale_{os.getpid()}_{n}"
+    admin = make_engine(server).execution_options(isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f"CREATE DATABASE {name}"))
+    try:
+        yield make_url(server).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as conn:
+            conn.execute(text(f"DROP DATABASE {name} WITH (FORCE)"))
+        admin.dispose()
+
+
+@dataclass(frozen=True)
+class Measured:
+    timings: Timings
+    times: list[IterationTime]
+    candidates: dict[int, list[int]]
+    """iteration -> its candidate jobs' ids"""
+
+
+def one_run(
+    server: str | None,
+    n: int,
+    plan: Plan,
+    profile: cProfile.Profile | None = None,
+) -> Measured:
+    """Create and drive one run of `plan` on a fresh database (number `n`); what it took."""
+    config = synthetic_config(
+        candidates=plan.candidates,
+        task_seconds=plan.task_seconds,
+        iterations=plan.iterations,
+    )
+    storage = Path(tempfile.mkdtemp(prefix="bench-scale-runs-"))
+    with fresh_database(server, n) as url:
+        engine = open_writable(url)
+        try:
+            run_id = create_run(engine, config, storage_root=storage)
+            dispatcher = RayDispatcher(workers=plan.workers, job=synthetic_job)
+            coordinator = Coordinator(engine, run_id, storage_root=storage, dispatcher=dispatcher)
+            timings = Timings()
+            timings.wrap(coordinator.jobs)
+            timings.wrap_update(coordinator)
+            if profile is not None:
+                profile.enable()
+            state = coordinator.drive()
+            if profile is not None:
+                profile.disable()
+            if state != RunState.DONE:
+                raise RuntimeError(f"run {run_id} ended {state}")
+            with engine.connect() as conn:
+                times = iteration_times(conn, run_id)
+            return Measured(timings, times, candidate_ids(engine, run_id))
+        finally:
+            engine.dispose()
+            shutil.rmtree(storage, ignore_errors=True)
+
+
+def candidate_ids(engine: Engine, run_id: int) -> dict[int, list[int]]:
+    """iteration -> its candidate jobs' ids"""
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text("SELECT iteration, id FROM jobs WHERE run_id = :r AND kind = 'candidate'"),
+            {"r": run_id},
+        ).all()
+    ids: dict[int, list[int]] = {}
+    for iteration, job_id in rows:
+        ids.setdefault(iteration, []).append(job_id)
+    return ids
+
+
+def verify_seconds(folder: Path, repeats: int = 20) -> float:
+    """Median time of `read_artifact` with its hash check on one artifact: what `_submit` adds
+    per submission of a job with a parent (left out of the runs here: no warm start)."""
+    data, digest = artifact(0)
+    path = write_artifact(folder, data, digest)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        read_artifact(path, digest)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def quantile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One kind of run: W workers, S candidates per iteration of T seconds, I iterations."""
+
+    workers: int
+    candidates: int
+    task_seconds: float
+    iterations: int
+
+    @classmethod
+    def parse(cls, text: str) -> Plan:
+        w, s, t, i = text.split(",")
+        return cls(int(w), int(s), float(t), int(i))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--runs", type=Plan.parse, nargs="+", required=True, help="W,S,T,I (see above)"
+    )
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--db", default=None, help="a PostgreSQL server URL; default SQLite")
+    parser.add_argument("--profile", type=Path, default=None, help="cProfile the last run here")
+    args = parser.parse_args()
+    plans: list[Plan] = args.runs
+    most = max(p.workers for p in plans)
+    template = Path(tempfile.mkdtemp(prefix="bench-scale-template-"))
+    make_template(template)  # before Ray starts: its workers inherit where it is
+    init_ray(address=None, num_cpus=most)
+    backend = "sqlite" if args.db is None else make_url(args.db).get_backend_name()
+    print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}")
+    start_workers(most)
+    one_run(args.db, 0, Plan(most, most, 1.0, 1))  # the code paths once, before any timing
+    header = (
+        "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
+        "| dispatch ms med | latency ms med [p90] | store ms med | submit ms med | CPU ms/result "
+        "| update s |"
+    )
+    print(header)
+    print("|--:" * (header.count("|") - 1) + "|")
+    summary: dict[Plan, dict[str, list[float]]] = {}
+    runs = [(r, plan) for r in range(args.repeats) for plan in plans]
+    for n, (repeat, plan) in enumerate(runs, start=1):
+        load = os.getloadavg()[0]
+        measured = one_run(args.db, n, plan)
+        timings, times, jobs = measured.timings, measured.times, measured.candidates
+        update = statistics.median(timings.update)
+        for it in times:
+            ratio = it.ratio(plan.workers)
+            assert ratio is not None, "a synthetic run reuses nothing"
+            ids = jobs[it.index]
+            latency = [1000 * timings.latency[j] for j in ids]
+            dispatch = statistics.median(1000 * timings.dispatch[j] for j in ids)
+            store = statistics.median(1000 * timings.seconds["_store"][j] for j in ids)
+            submit = statistics.median(
+                1000 * (timings.seconds["_reuse"][j] + timings.seconds["_submit"][j]) for j in ids
+            )
+            stage = timings.stages[1 + it.index]  # after the pool's
+            cpu = 1000 * stage.cpu / stage.results
+            rate = len(ids) / it.wall
+            figures = summary.setdefault(plan, {})
+            for key, value in (
+                ("ratio", ratio),
+                ("results/s", rate),
+                ("latency ms", statistics.median(latency)),
+                ("dispatch ms", dispatch),
+                ("store ms", store),
+                ("submit ms", submit),
+                ("CPU ms/result", cpu),
+                ("load", load),
+            ):
+                figures.setdefault(key, []).append(value)
+            print(
+                f"| {plan.workers} | {plan.candidates} | {plan.task_seconds:g} | {repeat} | "
+                f"{it.index} | {load:.1f} | {it.wall:.2f} | {ratio:.4f} | {rate:.1f} | "
+                f"{dispatch:.1f} | "
+                f"{statistics.median(latency):.1f} [{quantile(latency, 0.9):.1f}] | "
+                f"{store:.2f} | {submit:.2f} | {cpu:.2f} | {update:.3f} |"
+            )
+    if args.profile is not None:  # one more run of the last plan, profiled, not counted
+        profile = cProfile.Profile()
+        one_run(args.db, len(runs) + 1, plans[-1], profile)
+        profile.dump_stats(args.profile)
+        print(f"\nprofile of one more run of the last plan: {args.profile}")
+        pstats.Stats(profile).sort_stats("tottime").print_stats(25)
+    print(f"\nload after {os.getloadavg()[0]:.2f}")
+    print(f"a warm start's parent read and verified: {1000 * verify_seconds(template):.1f} ms")
+    ray.shutdown()
+    shutil.rmtree(template, ignore_errors=True)
+    print("\nmedians over repeats and iterations:")
+    for plan, figures in summary.items():
+        text = ", ".join(f"{k} {statistics.median(v):.4g}" for k, v in figures.items())
+        print(f"W={plan.workers} S={plan.candidates} T={plan.task_seconds:g}: {text}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,320 @@
+"""The numbers and figures of docs/RESULTS.md, from the campaign's database (results/campaign.py).
+
+    python results/figures.py --db results/results.db --img docs/img --data docs/data/results.json
+
+Reads only: the runs named by the campaign's steps (`minsub/seed=N`, `ppo/seed=N`, ...), each
+number from the held-out report episodes (ALGORITHM.md section 7.1), through the product's own
+feature code (`FeatureStore`, `summarise_result`), so a figure here is what `status` would say.
+Steps that are not done yet are left out and listed under `missing`.
+
+Across seeds: the interquartile mean with a 95 % percentile-bootstrap interval over the seeds
+(what rliable's stratified bootstrap reduces to with one task; rliable 1.2.0 itself does not run
+against this machine's arch and pandas, docs/DESIGN-NOTES.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+from sqlalchemy import Engine, func, select
+from sqlalchemy.orm import Session
+
+from db.models import Iteration, Job, Model, Run
+from db.states import JobKind, JobState, RunState
+from minsub_core import interquartile_mean
+from orchestrator.config import ExperimentConfig
+from orchestrator.features import FeatureStore
+from orchestrator.recording import held_out_result
+
+HARDCORE = "BipedalWalkerHardcore-v3"
+ARMS = ("minsub", "ppo", "frozen", "final-weights", "experts")
+EXPERTS = ("default", "fast", "frugal")
+
+
+@dataclass(frozen=True)
+class StoredRun:
+    run: Run
+    config: ExperimentConfig
+
+    @property
+    def store(self) -> FeatureStore:
+        return FeatureStore.of_run(self.run, self.config)
+
+
+def done_runs(session: Session) -> dict[str, StoredRun]:
+    """The latest done run of each name."""
+    found: dict[str, StoredRun] = {}
+    for run in session.scalars(select(Run).where(Run.state == RunState.DONE).order_by(Run.id)):
+        if run.name:
+            found[run.name] = StoredRun(run, ExperimentConfig.model_validate(run.config))
+    return found
+
+
+def env_steps(session: Session, run_id: int) -> tuple[int, dict[int, int]]:
+    """The pool's environment steps and, per iteration, the steps up to its end (pool included):
+    every training of the run, whether it trained here or was reused."""
+    rows = session.execute(
+        select(Job.kind, Job.iteration, func.sum(Model.timesteps))
+        .join(Model, Model.id == Job.model_id)
+        .where(Job.run_id == run_id, Job.state == JobState.DONE)
+        .where(Job.kind.in_([JobKind.POOL, JobKind.CANDIDATE]))
+        .group_by(Job.kind, Job.iteration)
+    ).all()
+    pool = sum(int(n) for kind, _, n in rows if kind == JobKind.POOL)
+    per_iteration = {int(t): int(n) for kind, t, n in rows if kind == JobKind.CANDIDATE}
+    cumulative, total = {}, pool
+    for t in sorted(per_iteration):
+        total += per_iteration[t]
+        cumulative[t] = total
+    return pool, cumulative
+
+
+def curve(session: Session, stored: StoredRun) -> list[dict[str, Any]]:
+    """Per iteration: environment steps so far, and its chosen learner's held-out report."""
+    _, steps = env_steps(session, stored.run.id)
+    iterations = session.scalars(
+        select(Iteration).where(Iteration.run_id == stored.run.id).order_by(Iteration.index)
+    )
+    return [
+        {
+            "iteration": it.index,
+            "env_steps": steps.get(it.index),
+            "report_return": it.report_return_mean,
+            "report_gamma": it.report_gamma,
+            "selection_gamma": it.gamma,
+            "selection_return": it.chosen_return,
+        }
+        for it in iterations
+        if it.report_return_mean is not None
+    ]
+
+
+def result_against(
+    session: Session, model_id: int, pool: StoredRun, *, env_id: str | None = None
+) -> dict[str, Any] | None:
+    """`model_id`'s report episodes against `pool`'s R, in `pool`'s units, on `env_id` (default
+    the run's env): the `result` object of `status --json` for any model and pool."""
+    base = pool.store
+    store = base if env_id is None else FeatureStore(base.space, env_id, base.mode)
+    return held_out_result(
+        session,
+        model_id,
+        run_id=pool.run.id,
+        config=pool.config,
+        features=store,
+        iteration=-1,
+        selection_gamma=None,
+    )
+
+
+def iqm_ci(values: Sequence[float], *, seed: int = 0) -> dict[str, Any]:
+    """Interquartile mean over seeds with its 95 % percentile-bootstrap interval."""
+    x = np.asarray(values, dtype=float)
+    point = float(interquartile_mean(x))
+    if len(x) < 2 or np.ptp(x) == 0:
+        return {"iqm": point, "ci95": [point, point], "n": len(x)}
+    ci = stats.bootstrap(
+        (x,),
+        interquartile_mean,
+        confidence_level=0.95,
+        n_resamples=10_000,
+        method="percentile",
+        random_state=np.random.default_rng(seed),
+    ).confidence_interval
+    return {"iqm": point, "ci95": [float(ci.low), float(ci.high)], "n": len(x)}
+
+
+def _seed(name: str) -> int:
+    match = re.search(r"seed=(\d+)$", name)
+    assert match, name
+    return int(match.group(1))
+
+
+def campaign_numbers(engine: Engine) -> dict[str, Any]:
+    """Every number of docs/RESULTS.md's questions 1 to 5."""
+    with Session(engine) as session:
+        runs = done_runs(session)
+        out: dict[str, Any] = {"runs": {}, "missing": []}
+        for name, stored in sorted(runs.items()):
+            run = stored.run
+            pool, steps = env_steps(session, run.id)
+            entry: dict[str, Any] = {
+                "id": run.id,
+                "env_steps": max(steps.values(), default=pool),
+                "pool_env_steps": pool,
+                "result": run.result,
+                "curve": curve(session, stored),
+            }
+            if run.best_model_id is not None and HARDCORE in stored.config.extra_eval_envs:
+                entry["hardcore"] = result_against(
+                    session, run.best_model_id, stored, env_id=HARDCORE
+                )
+            out["runs"][name] = entry
+        out["arms"] = _arms(out["runs"])
+        out["experts_vs_novices"] = _cross(session, runs)
+        out["cpu_hours"] = _cpu_hours(session, [s.run.id for s in runs.values()])
+    return out
+
+
+def _arms(runs: dict[str, Any]) -> dict[str, Any]:
+    """Per arm, across its seeds: the result's report return and gamma, fall rate, steps to the
+    first report gamma of 1."""
+    arms: dict[str, Any] = {}
+    for arm in ARMS:
+        members = {_seed(n): r for n, r in runs.items() if n.startswith(f"{arm}/seed=")}
+        if not members:
+            continue
+        results = {s: r["result"] for s, r in members.items() if r["result"]}
+        first_one = {
+            s: next((p["env_steps"] for p in r["curve"] if p["report_gamma"] == 1.0), None)
+            for s, r in members.items()
+        }
+        arms[arm] = {
+            "seeds": sorted(members),
+            "report_return": iqm_ci([r["report_return_mean"] for r in results.values()]),
+            "report_gamma": {s: r["report_gamma"] for s, r in sorted(results.items())},
+            "report_fall_rate": {s: r["report_fall_rate"] for s, r in sorted(results.items())},
+            "env_steps": {s: r["env_steps"] for s, r in sorted(members.items())},
+            "env_steps_to_report_gamma_1": first_one,
+        }
+    return arms
+
+
+def _cross(session: Session, runs: dict[str, StoredRun]) -> list[dict[str, Any]]:
+    """Question 3: each result model against the other pool (same run seed: same report seeds)."""
+    rows = []
+    for seed in range(5):
+        novices, experts = runs.get(f"minsub/seed={seed}"), runs.get(f"experts/seed={seed}")
+        if novices is None or experts is None:
+            continue
+        for learner, pool in ((novices, experts), (experts, novices)):
+            model = learner.run.best_model_id
+            if model is None:
+                continue
+            against = result_against(session, model, pool)
+            rows.append(
+                {
+                    "seed": seed,
+                    "learner_of": learner.run.name,
+                    "against_pool_of": pool.run.name,
+                    "report_gamma": None if against is None else against["report_gamma"],
+                }
+            )
+    return rows
+
+
+def _cpu_hours(session: Session, run_ids: list[int]) -> float:
+    """Worker hours of every job these runs ran themselves (reused jobs cost nothing)."""
+    jobs = session.scalars(
+        select(Job).where(
+            Job.run_id.in_(run_ids), Job.reused_job_id.is_(None), Job.state == JobState.DONE
+        )
+    )
+    seconds = sum(
+        (j.worker_finished_at - j.worker_started_at).total_seconds()
+        for j in jobs
+        if j.worker_started_at and j.worker_finished_at
+    )
+    return seconds / 3600
+
+
+ARM_STYLE = {
+    "minsub": ("MinSub", "tab:blue"),
+    "ppo": ("plain PPO", "tab:orange"),
+    "frozen": ("MinSub, w frozen at w0", "tab:green"),
+    "final-weights": ("PPO on MinSub's final w", "tab:red"),
+    "experts": ("MinSub, expert pool", "tab:purple"),
+}
+
+
+def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
+    """The figures of docs/RESULTS.md from `campaign_numbers`' output; returns the files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img.mkdir(parents=True, exist_ok=True)
+    written = []
+    runs = numbers["runs"]
+
+    # Learning curves: each chosen learner's held-out return over environment steps.
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for arm, (label, colour) in ARM_STYLE.items():
+        members = [r for n, r in sorted(runs.items()) if n.startswith(arm + "/")]
+        for i, run in enumerate(members):
+            points = [p for p in run["curve"] if p["env_steps"] is not None]
+            ax.plot(
+                [p["env_steps"] / 1e6 for p in points],
+                [p["report_return"] for p in points],
+                color=colour,
+                alpha=0.8,
+                marker=".",
+                label=label if i == 0 else None,
+            )
+    ax.set_xlabel("environment steps (millions, novice pool included)")
+    ax.set_ylabel("held-out return of the iteration's learner")
+    ax.set_title("BipedalWalker-v3: each line one run seed (20 report episodes a point)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    written.append(_save(fig, img / "results_curves.png"))
+
+    # Per seed: the result's held-out gamma and return, and its Hardcore return, per arm.
+    panels = (
+        ("report_gamma", "held-out gamma of the result", None),
+        ("report_return_mean", "held-out return of the result", None),
+        ("report_return_mean", f"return on {HARDCORE} (zero-shot)", "hardcore"),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    arms = [a for a in ARM_STYLE if any(n.startswith(a + "/") for n in runs)]
+    for ax, (key, title, where) in zip(axes, panels, strict=True):
+        for j, arm in enumerate(arms):
+            label, colour = ARM_STYLE[arm]
+            members = sorted((_seed(n), r) for n, r in runs.items() if n.startswith(arm + "/"))
+            values = [((r.get(where) if where else r["result"]) or {}).get(key) for _, r in members]
+            xs = [s + (j - len(arms) / 2) * 0.8 / len(arms) for s, _ in members]
+            ax.bar(xs, [v or 0 for v in values], width=0.8 / len(arms), color=colour, label=label)
+        ax.set_xlabel("run seed")
+        ax.set_title(title)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8)
+    written.append(_save(fig, img / "results_per_seed.png"))
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--db", type=Path, default=Path("results/results.db"))
+    parser.add_argument("--data", type=Path, default=Path("docs/data/results.json"))
+    parser.add_argument("--img", type=Path, default=Path("docs/img"))
+    args = parser.parse_args()
+    from db.engine import make_readonly_engine
+    from db.schema import check_schema
+
+    engine = make_readonly_engine(str(args.db))  # mode=ro: a committed file stays as it is
+    check_schema(engine, allow_empty=False, require_head=True)
+    numbers = campaign_numbers(engine)
+    args.data.write_text(json.dumps(numbers, indent=1, default=str) + "\n")
+    figures = plot_all(numbers, args.img)
+    print(f"{args.data}: {len(numbers['runs'])} runs; figures: {', '.join(map(str, figures))}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,29 @@
+"""Model artifacts on disk are read only once they match their content hash
+(`orchestrator.artifacts`; docs/CLUSTER.md, "Running it on a shared cluster")."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
+from tests.orchestrator.scripted import fake_model
+from workers.models import model_hash
+
+
+def test_an_artifact_is_read_only_when_it_is_the_model_its_hash_names(tmp_path: Path) -> None:
+    data = fake_model(1)
+    digest = model_hash(data)
+    path = write_artifact(tmp_path, data, digest)
+    assert read_artifact(path, digest) == data
+    with pytest.raises(ArtifactDamagedError, match="does not match its hash"):
+        read_artifact(path, model_hash(fake_model(2)))  # another model
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ArtifactDamagedError, match="does not match its hash"):
+        read_artifact(path, digest)  # truncated: not a model at all
+    path.unlink()
+    with pytest.raises(ArtifactDamagedError, match="is missing"):
+        read_artifact(path, digest)
+    # What the CLI reports as one line with exit code 2, as any missing file.
+    assert issubclass(ArtifactDamagedError, FileNotFoundError)

@@ -1,0 +1,251 @@
+"""Faults a run survives (docs/CLUSTER.md, "What survives what"): its PostgreSQL server restarted
+under it, a commit that fails, an artifact damaged before a resume. Each ends in exactly the state
+of an uninterrupted run, with nothing lost and nothing trained twice but the jobs in flight.
+
+Each coordinator is a real `minsub-orch` process on a Ray cluster shared by this module, driven
+to the moment by `MINSUB_FAILPOINT` (orchestrator/failpoints.py); the PostgreSQL server is this
+module's own, so that it can be stopped and started (docs/DESIGN-NOTES.md, "A database that
+fails").
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+
+from cli.runs import DATABASE_FAILED
+from db.engine import make_engine, session_scope
+from db.models import Iteration, Job, Model
+from orchestrator.artifacts import read_artifact
+from orchestrator.config import config_to_toml
+from tests.support import (
+    CLI,
+    PostgresServer,
+    drive_inline,
+    final_state,
+    integrity,
+    job_snapshot,
+    minsub,
+    postgres_bin,
+    tiny_config,
+)
+
+pytestmark = pytest.mark.slow
+
+CONFIG = tiny_config(iterations=2)
+
+
+@pytest.fixture(scope="module")
+def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("config") / "tiny.toml"
+    path.write_text(config_to_toml(CONFIG, preset="smoke"))
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """What an uninterrupted run decides (in this process, without Ray: the same decisions)."""
+    folder = tmp_path_factory.mktemp("uninterrupted")
+    url = f"sqlite:///{folder / 'minsub.db'}"
+    assert drive_inline(url, CONFIG, folder / "runs") == (1, "done")
+    return final_state(url, 1)
+
+
+@pytest.fixture(scope="module")
+def postgres() -> Iterator[PostgresServer]:
+    pytest.importorskip("psycopg", reason="the postgres extra is not installed")
+    bin_dir = postgres_bin()
+    if bin_dir is None:
+        pytest.skip(
+            "no PostgreSQL server binaries under /usr/lib/postgresql/*/bin (apt-get "
+            "install postgresql)"
+        )
+    server = PostgresServer(bin_dir)
+    try:
+        yield server
+    finally:
+        server.remove()
+
+
+def args(url: str, cluster: str, storage: Path) -> list[str]:
+    return ["--address", cluster, "--db", url, "--storage", str(storage)]
+
+
+def assert_resumed_as_uninterrupted(
+    url: str, before: dict[tuple[str, int, int], tuple[str, int]], reference: dict[str, Any]
+) -> None:
+    """No job done before the fault was trained again, none is left open, and the run decided
+    what the uninterrupted one did."""
+    after = job_snapshot(url)
+    for key, (state, attempts) in before.items():
+        if state == "done":
+            assert after[key] == ("done", attempts), key
+    assert all(state == "done" for state, _ in after.values())
+    assert final_state(url, 1) == reference
+
+
+class Stopped:
+    """A `minsub-orch` process run until a `STOP` failpoint freezes it (`SIGSTOP`)."""
+
+    def __init__(self, command: list[str], failpoint: str, folder: Path) -> None:
+        self.out, self.err = folder / "stdout.txt", folder / "stderr.txt"
+        with self.out.open("w") as out, self.err.open("w") as err:
+            self.process = subprocess.Popen(
+                [*CLI, *command],
+                stdout=out,
+                stderr=err,
+                env=os.environ | {"MINSUB_FAILPOINT": f"{failpoint}:STOP"},
+            )
+        deadline = time.monotonic() + 300
+        while self._state() != "T":
+            assert self.process.poll() is None, self.output()
+            assert time.monotonic() < deadline, "the failpoint was never reached"
+            time.sleep(0.2)
+
+    def _state(self) -> str:
+        stat = Path(f"/proc/{self.process.pid}/stat").read_text()
+        return stat.rpartition(")")[2].split()[0]
+
+    def go_on(self) -> None:
+        os.kill(self.process.pid, signal.SIGCONT)
+
+    def exit_code(self) -> int:
+        try:
+            return self.process.wait(timeout=300)
+        finally:
+            if self.process.poll() is None:
+                self.process.kill()
+
+    def output(self) -> str:
+        return self.out.read_text() + self.err.read_text()
+
+
+def test_a_postgres_restart_between_transactions_is_waited_for(
+    postgres: PostgresServer,
+    ray_cluster: str,
+    config_file: Path,
+    reference: dict[str, Any],
+    tmp_path: Path,
+) -> None:
+    url = postgres.database("between")
+    # Frozen right after the first candidate is stored, the other one still training: the
+    # server goes away, the coordinator goes on, and its next transaction finds no server.
+    run = Stopped(
+        ["launch", "--config", str(config_file), *args(url, ray_cluster, tmp_path / "runs")],
+        "candidate_job_stored:1",
+        tmp_path,
+    )
+    postgres.stop()
+    run.go_on()
+    time.sleep(3)
+    postgres.start()
+    assert run.exit_code() == 0, run.output()
+    assert "database unreachable" in run.output()
+    assert final_state(url, 1) == reference
+    # Nothing was lost and nothing ran twice: every job done at its first attempt.
+    assert set(job_snapshot(url).values()) == {("done", 1)}
+
+
+def test_a_postgres_restart_inside_a_transaction_stops_the_run_and_resume_ends_it(
+    postgres: PostgresServer,
+    ray_cluster: str,
+    config_file: Path,
+    reference: dict[str, Any],
+    tmp_path: Path,
+) -> None:
+    url = postgres.database("inside")
+    common = args(url, ray_cluster, tmp_path / "runs")
+    # Frozen inside the update's transaction, its connection in hand: the server restarts, and
+    # the connection is gone when the update goes on.
+    run = Stopped(["launch", "--config", str(config_file), *common], "before_update:1", tmp_path)
+    postgres.stop()
+    postgres.start()
+    run.go_on()
+    assert run.exit_code() == DATABASE_FAILED, run.output()
+    assert f"continue with `minsub-orch resume 1 --db {url}`" in run.output()
+    before = job_snapshot(url)
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert_resumed_as_uninterrupted(url, before, reference)
+
+
+@pytest.mark.parametrize(
+    ("failpoint", "message"),
+    [
+        ("before_update:1:FULL", "database or disk is full"),  # the update's commit
+        ("candidate_job_stored:1:LOCKED", "database is locked"),  # the next one after a job's
+    ],
+)
+def test_a_failed_commit_stops_the_run_cleanly_and_resume_ends_it(
+    failpoint: str,
+    message: str,
+    ray_cluster: str,
+    config_file: Path,
+    reference: dict[str, Any],
+    tmp_path: Path,
+) -> None:
+    url = f"sqlite:///{tmp_path / 'minsub.db'}"
+    common = args(url, ray_cluster, tmp_path / "runs")
+    failed = minsub(
+        ["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint}
+    )
+    assert failed.returncode == DATABASE_FAILED, failed.stdout + failed.stderr
+    [line] = [x for x in failed.stderr.splitlines() if x.startswith("error: run 1 stopped")]
+    assert f"the database failed ({message})" in line
+    assert line.endswith(f"continue with `minsub-orch resume 1 --db {url}`")
+    assert integrity(url) == "ok"
+    before = job_snapshot(url)
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert integrity(url) == "ok"
+    assert_resumed_as_uninterrupted(url, before, reference)
+
+
+def test_a_damaged_artifact_a_later_job_needs_is_remade_on_resume(
+    ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    url = f"sqlite:///{tmp_path / 'minsub.db'}"
+    common = args(url, ray_cluster, tmp_path / "runs")
+    # Killed once a candidate of iteration 1 is stored: the other one, which warm-starts from
+    # iteration 0's chosen model, and that model's report jobs are still to run.
+    killed = minsub(
+        ["launch", "--config", str(config_file), *common],
+        env={"MINSUB_FAILPOINT": "candidate_job_stored:3"},
+    )
+    assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
+    with session_scope(make_engine(url)) as s:
+        chosen = s.scalars(select(Iteration).where(Iteration.index == 0)).one().chosen_model_id
+        model = s.get(Model, chosen)
+        assert model is not None and model.job_id is not None
+        maker = s.get(Job, model.job_id)
+        assert maker is not None and maker.state == "done"
+        needing = [
+            j for j in s.scalars(select(Job)) if j.state != "done" and j.spec["parent_model_id"]
+        ]
+        assert chosen in {j.spec["parent_model_id"] for j in needing}
+        artifact, digest, maker_key = Path(model.artifact_path), model.artifact_hash, maker.id
+    whole = artifact.read_bytes()
+    artifact.write_bytes(whole[: len(whole) // 2])  # truncated
+
+    before = job_snapshot(url)
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    # Remade: the same model by its content hash (its bytes hold the training's clock too).
+    assert read_artifact(artifact, digest)
+    after = job_snapshot(url)
+    with session_scope(make_engine(url)) as s:
+        job = s.get(Job, maker_key)
+        assert job is not None
+        key = (job.kind, job.iteration, job.slot)
+    assert after[key] == ("done", before[key][1] + 1)  # trained once more, to remake it
+    assert_resumed_as_uninterrupted(url, {k: v for k, v in before.items() if k != key}, reference)
+    log = (tmp_path / "runs" / "run-1" / "run.log").read_text()
+    assert f"job {maker_key} trains again to remake it" in log

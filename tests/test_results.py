@@ -1,0 +1,66 @@
+"""The committed results: `results/figures.py` runs on the committed database
+(`results/results.db`, a `db export` of the campaign's) and gives exactly the committed numbers
+of docs/data/results.json, which docs/RESULTS.md quotes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+from sqlalchemy.orm import Session
+
+from db.engine import make_readonly_engine
+from db.models import Run
+from orchestrator.features import FeatureStore
+from orchestrator.recording import held_out_result
+
+REPO = Path(__file__).resolve().parent.parent
+DB = REPO / "results" / "results.db"
+
+
+def _figures() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("figures", REPO / "results" / "figures.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["figures"] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def numbers() -> dict:
+    return _figures().campaign_numbers(make_readonly_engine(str(DB)))
+
+
+def test_the_committed_numbers_are_the_committed_databases(numbers: dict) -> None:
+    committed = json.loads((REPO / "docs" / "data" / "results.json").read_text())
+    assert json.loads(json.dumps(numbers, default=str)) == committed
+    assert "minsub/seed=0" in numbers["runs"]
+
+
+def test_each_result_recomputed_from_the_episodes_is_the_stored_one(numbers: dict) -> None:
+    figures = _figures()
+    with Session(make_readonly_engine(str(DB))) as session:
+        for name, stored in figures.done_runs(session).items():
+            run: Run = stored.run
+            best = next(it for it in run.iterations if it.chosen_model_id == run.best_model_id)
+            again = held_out_result(
+                session,
+                run.best_model_id,
+                run_id=run.id,
+                config=stored.config,
+                features=FeatureStore.of_run(run, stored.config),
+                iteration=best.index,
+                selection_gamma=best.gamma,
+            )
+            assert again == run.result == numbers["runs"][name]["result"], name
+
+
+def test_the_figures_are_drawn(numbers: dict, tmp_path: Path) -> None:
+    written = _figures().plot_all(numbers, tmp_path)
+    assert [p.name for p in written] == ["results_curves.png", "results_per_seed.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
