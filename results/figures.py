@@ -77,9 +77,29 @@ def env_steps(session: Session, run_id: int) -> tuple[int, dict[int, int]]:
     return pool, cumulative
 
 
+def learner_steps(session: Session, stored: StoredRun) -> dict[int, int]:
+    """Per iteration, the environment steps behind its learner: the pool's and the candidates'
+    for MinSub, whose learner grows out of the pool; the candidates' alone for a chain (plain
+    PPO, an expert: one candidate from scratch, w frozen), whose pool only scores it."""
+    pool, steps = env_steps(session, stored.run.id)
+    if is_chain(stored.config):
+        return {t: n - pool for t, n in steps.items()}
+    return steps
+
+
+def is_chain(config: ExperimentConfig) -> bool:
+    """A degenerate run of results/campaign.py: one PPO training checkpointed per iteration."""
+    return (
+        config.candidates == 1
+        and config.minsub.eta0 == 0
+        and config.initial_learner == "scratch"
+        and not config.augmentation
+    )
+
+
 def curve(session: Session, stored: StoredRun) -> list[dict[str, Any]]:
     """Per iteration: environment steps so far, and its chosen learner's held-out report."""
-    _, steps = env_steps(session, stored.run.id)
+    steps = learner_steps(session, stored)
     iterations = session.scalars(
         select(Iteration).where(Iteration.run_id == stored.run.id).order_by(Iteration.index)
     )
@@ -145,10 +165,10 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
         out: dict[str, Any] = {"runs": {}, "missing": []}
         for name, stored in sorted(runs.items()):
             run = stored.run
-            pool, steps = env_steps(session, run.id)
+            pool, _ = env_steps(session, run.id)
             entry: dict[str, Any] = {
                 "id": run.id,
-                "env_steps": max(steps.values(), default=pool),
+                "env_steps": max(learner_steps(session, stored).values(), default=pool),
                 "pool_env_steps": pool,
                 "result": run.result,
                 "curve": curve(session, stored),
@@ -260,7 +280,7 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
                 marker=".",
                 label=label if i == 0 else None,
             )
-    ax.set_xlabel("environment steps (millions, novice pool included)")
+    ax.set_xlabel("environment steps (millions; MinSub's include its novice pool's)")
     ax.set_ylabel("held-out return of the iteration's learner")
     ax.set_title("BipedalWalker-v3: each line one run seed (20 report episodes a point)")
     ax.grid(alpha=0.3)
