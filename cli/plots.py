@@ -15,8 +15,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
+from sqlalchemy.orm import Session
 
-from orchestrator.reports import updated_iterations
+from orchestrator.reports import candidate_features, pool_at, run_status, updated_iterations
 
 REFERENCE_LABEL = "reference pool R"
 LEARNER_LABEL = "chosen learner (t = iteration)"
@@ -31,6 +32,15 @@ def save_figure(fig: Figure, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def stored_run_figure(session: Session, run_id: int) -> Figure:
+    """`run_figure` of the stored run `run_id`, against the reference pool it ended with."""
+    return run_figure(
+        run_status(session, run_id),
+        candidate_features(session, run_id),
+        reference=pool_at(session, run_id, -1),
+    )
 
 
 def run_figure(

@@ -194,24 +194,18 @@ def plot(
 ) -> None:
     """Features and return per iteration (seeds as bands, novices as dotted lines), the return
     on each extra evaluation env, and gamma; or with `--pareto` the learners against R."""
-    from cli.plots import pareto_figure, run_figure, save_figure
-    from orchestrator.reports import candidate_features, pareto_points, pool_at, run_status
+    from cli.plots import pareto_figure, save_figure, stored_run_figure
+    from orchestrator.reports import pareto_points
 
     with user_errors():
         engine = open_existing(db)
         with session_scope(engine) as session:
-            if pareto:
-                points = pareto_points(session, run_id)
-            else:
-                status_ = run_status(session, run_id)
-                candidates = candidate_features(session, run_id)
-                reference = pool_at(session, run_id, -1)
-    try:
-        if pareto:
-            figure = pareto_figure(points)
-        else:
-            figure = run_figure(status_, candidates, reference=reference)
-    except ValueError as err:
-        fail(str(err))
+            try:
+                if pareto:
+                    figure = pareto_figure(pareto_points(session, run_id))
+                else:
+                    figure = stored_run_figure(session, run_id)
+            except ValueError as err:
+                fail(str(err))
     save_figure(figure, output)
     console.print(f"wrote {output}")

@@ -188,7 +188,7 @@ def drive_point(
 
     run_id = point_run(engine, config, storage_root=storage_root)
     run = TrackedRun.of(engine, run_id, storage_root)
-    names = list(dict.fromkeys([*run.config.get("trackers", []), *config.trackers]))
+    names = run.trackers(config.trackers)
     with Tracked(TuneReporter(report), open_trackers(names, run)) as reporter:
         Coordinator(
             engine,

@@ -249,6 +249,11 @@ class TrackedRun:
 
         return run_folder(self.storage_root, self.run_id)
 
+    def trackers(self, extra: Iterable[str] = ()) -> list[str]:
+        """The trackers the run is logged to: its config's, then `extra` (a command line's, a
+        sweep point's), each once."""
+        return list(dict.fromkeys([*self.config.get("trackers", []), *extra]))
+
     @property
     def key(self) -> str:
         """One run of one database, wherever it is tracked (a database deleted and made again

@@ -30,6 +30,7 @@ from orchestrator import coordinator as coordinator_module
 from orchestrator.artifacts import run_folder
 from orchestrator.config import ExperimentConfig, config_to_toml
 from orchestrator.coordinator import Coordinator, create_run
+from orchestrator.jobs import Dispatcher
 from orchestrator.progress import IterationSummary, NullReporter, summary_of
 from orchestrator.tracking import (
     RUN_KEY_TAG,
@@ -101,8 +102,11 @@ def drive(
     *,
     reporter: NullReporter | None = None,
     before: Sequence[Tracker] = (),
+    dispatcher: Dispatcher | None = None,
+    tensorboard: bool = False,
 ) -> RunState:
-    """Drive the run with the trackers `before`, then `names`, on scripted episodes."""
+    """Drive the run with the trackers `before`, then `names`, on `dispatcher` (default:
+    scripted episodes)."""
     run = TrackedRun.of(engine, run_id, storage)
     trackers = [*before, *open_trackers(names, run)]
     with Tracked(reporter or NullReporter(), trackers) as tracked:
@@ -110,8 +114,9 @@ def drive(
             engine,
             run_id,
             storage_root=storage,
-            dispatcher=scripted(engine),
+            dispatcher=dispatcher or scripted(engine),
             reporter=tracked,
+            tensorboard=tensorboard,
             poll_interval=0,
         ).drive()
 
@@ -294,17 +299,9 @@ def test_trained_jobs_log_sb3_under_the_run_and_a_run_without_trackers_reuses_th
     pytest.importorskip("tensorboard")
     config = tiny_config(iterations=1, trackers=["tensorboard"])
     engine, run_id, storage = new_run(tmp_path, config)
-    run = TrackedRun.of(engine, run_id, storage)
-    with Tracked(NullReporter(), open_trackers(config.trackers, run)) as tracked:
-        state = Coordinator(
-            engine,
-            run_id,
-            storage_root=storage,
-            dispatcher=InlineDispatcher(),
-            reporter=tracked,
-            tensorboard=True,
-            poll_interval=0,
-        ).drive()
+    state = drive(
+        engine, run_id, storage, config.trackers, dispatcher=InlineDispatcher(), tensorboard=True
+    )
     assert state == RunState.DONE
     tb = tensorboard_folder(run_folder(storage, run_id))
     with session_scope(engine) as s:
@@ -320,14 +317,7 @@ def test_trained_jobs_log_sb3_under_the_run_and_a_run_without_trackers_reuses_th
 
     plain_config = config.model_copy(update={"trackers": []})
     plain_id = create_run(engine, plain_config, storage_root=storage)
-    plain = Coordinator(
-        engine,
-        plain_id,
-        storage_root=storage,
-        dispatcher=InlineDispatcher(),
-        poll_interval=0,
-    )
-    assert plain.drive() == RunState.DONE
+    assert drive(engine, plain_id, storage, [], dispatcher=InlineDispatcher()) == RunState.DONE
     with session_scope(engine) as s:
         again = s.scalars(select(Job).where(Job.run_id == plain_id)).all()
         assert all(j.reused_job_id is not None for j in again), [j.id for j in again]
@@ -443,18 +433,7 @@ def test_mlflow_server_run_has_the_metrics_and_the_artifacts(
     picture.write_bytes(b"\x89PNG not really")
     run = TrackedRun.of(engine, run_id, storage)
     tracker = MlflowTracker(run, artifacts=lambda: [picture])
-    with Tracked(NullReporter(), [tracker]) as tracked:
-        assert (
-            Coordinator(
-                engine,
-                run_id,
-                storage_root=storage,
-                dispatcher=scripted(engine),
-                reporter=tracked,
-                poll_interval=0,
-            ).drive()
-            == RunState.DONE
-        )
+    assert drive(engine, run_id, storage, [], before=[tracker]) == RunState.DONE
     (found,) = mlflow_runs(mlflow_server, run)
     assert found.info.run_id == tracker.mlflow_run_id and found.info.status == "FINISHED"
     assert_each_once(
