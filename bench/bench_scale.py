@@ -10,10 +10,11 @@ One local Ray with as many logical CPUs as the most workers asked for. `--runs` 
 `W,S,T,I`: W workers, S candidates per iteration of T seconds each, I iterations. For each
 repeat and each plan (interleaved), a fresh database and one run, at most W tasks in flight.
 Per iteration it prints the wall time over (sum of task times / W), the results per second, the
-dispatch latency (from `_submit` returning to the task's start in its worker), the latency from
+dispatch latency (from `_start` returning to the task's start in its worker), the latency from
 a task's end (its worker's clock, `jobs.worker_finished_at`) to its result committed, the
-coordinator's time per result (`JobRunner._store`) and per submission (`_reuse` + `_submit`),
-timed by wrappers set here, and the coordinator thread's CPU time per result.
+coordinator's time per result (`JobRunner._store`) and per submission (`JobRunner._start`; the
+reuse lookup, one query per batch of submissions, is outside it), timed by wrappers set here,
+and the coordinator thread's CPU time per result.
 
     python bench/bench_scale.py --runs 2,2,20,2 16,16,20,2 64,64,20,2 --repeats 3
     python bench/bench_scale.py --runs 2,1024,0.001,1 16,1024,0.001,1 64,1024,2,1 \
@@ -62,8 +63,8 @@ def synthetic_config(*, candidates: int, task_seconds: float, iterations: int) -
     to its candidates: no per-iteration reports, a 10-episode final report, novices of 1 s, no
     early stop. No warm start: a warm-started spec is validated on the worker against its
     parent's metadata and SB3's hyperparameters, which would load the training stack into every
-    task process. Left out with it: per submission, reading the parent's artifact and checking
-    its hash (`verify_seconds` times it), and one `ray.put` of it per iteration."""
+    task process. Left out with it: per iteration, reading the parent's artifact and checking
+    its hash (`verify_seconds` times it), and one `ray.put` of it."""
     return build_config(
         preset="paper",
         overrides={
@@ -94,11 +95,11 @@ class Timings:
     """What the wrappers saw during one run, per job id where there is one."""
 
     seconds: dict[str, dict[int, float]] = field(default_factory=dict)
-    """`_store`, `_reuse`, `_submit`: job id -> seconds inside (its last call)"""
+    """`_store`, `_start`: job id -> seconds inside (its last call)"""
     latency: dict[int, float] = field(default_factory=dict)
     """job id -> seconds from its task's end to its result committed"""
     dispatch: dict[int, float] = field(default_factory=dict)
-    """job id -> seconds from its submission (`_submit` returned) to its task's start"""
+    """job id -> seconds from its submission (`_start` returned) to its task's start"""
     submitted: dict[int, float] = field(default_factory=dict)
     update: list[float] = field(default_factory=list)
     """seconds inside each `_apply_update`"""
@@ -106,25 +107,24 @@ class Timings:
     """each `JobRunner.run` call, in order: the pool, then one per iteration, then the end"""
 
     def wrap(self, runner: Any) -> None:
-        """Time `runner`'s `_store`, `_reuse` and `_submit` per job, and each `run` (a stage)."""
-        for name in ("_reuse", "_submit"):
-            self._time_per_job(runner, name)
-        submit: Callable[[int], str] = runner._submit
-
-        def noted_submit(job_id: int) -> str:
-            label = submit(job_id)
-            self.submitted[job_id] = time.time()
-            return label
-
-        runner._submit = noted_submit
+        """Time `runner`'s `_store` and `_start` (a reuse or a submission) per job, and each
+        `run` (a stage)."""
+        start: Callable[..., tuple[str, bool]] = runner._start
         store: Callable[[TaskOutcome], Any] = runner._store
         run: Callable[..., None] = runner.run
-        self.seconds["_store"] = {}
+        self.seconds["_start"], self.seconds["_store"] = {}, {}
+
+        def timed_start(job_id: int, *args: Any) -> tuple[str, bool]:
+            began = time.perf_counter()
+            started = start(job_id, *args)
+            self.seconds["_start"][job_id] = time.perf_counter() - began
+            self.submitted[job_id] = time.time()
+            return started
 
         def timed_store(outcome: TaskOutcome) -> Any:
-            start = time.perf_counter()
+            began = time.perf_counter()
             state = store(outcome)
-            self.seconds["_store"][outcome.key] = time.perf_counter() - start
+            self.seconds["_store"][outcome.key] = time.perf_counter() - began
             self.latency[outcome.key] = time.time() - outcome.finished_at
             self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
             return state
@@ -134,20 +134,7 @@ class Timings:
             run(*args, **kwargs)
             self.stages.append(Stage(time.thread_time() - cpu, len(self.latency) - stored))
 
-        runner._store, runner.run = timed_store, timed_run
-
-    def _time_per_job(self, runner: Any, name: str) -> None:
-        inner: Callable[[int], Any] = getattr(runner, name)
-        seconds = self.seconds.setdefault(name, {})
-
-        def timed(job_id: int) -> Any:
-            start = time.perf_counter()
-            try:
-                return inner(job_id)
-            finally:
-                seconds[job_id] = time.perf_counter() - start
-
-        setattr(runner, name, timed)
+        runner._start, runner._store, runner.run = timed_start, timed_store, timed_run
 
     def wrap_update(self, coordinator: Any) -> None:
         apply: Callable[..., None] = coordinator._apply_update
@@ -272,8 +259,9 @@ def candidate_ids(engine: Engine, run_id: int) -> dict[int, list[int]]:
 
 
 def verify_seconds(folder: Path, repeats: int = 20) -> float:
-    """Median time of `read_artifact` with its hash check on one artifact: what `_submit` adds
-    per submission of a job with a parent (left out of the runs here: no warm start)."""
+    """Median time of `read_artifact` with its hash check on one artifact: what a warm start
+    adds to the first submission from each parent (`JobRunner._shared`; left out of the runs
+    here: no warm start)."""
     data, digest = artifact(0)
     path = write_artifact(folder, data, digest)
     times = []
@@ -304,6 +292,24 @@ class Plan:
         return cls(int(w), int(s), float(t), int(i))
 
 
+def prepare(db: str | None, workers: int) -> tuple[str, Path]:
+    """The template artifact, a local Ray of `workers` logical CPUs with its task processes
+    started, and one untimed run through every code path; returns the database's backend and
+    the template's folder (to remove at the end)."""
+    template = Path(tempfile.mkdtemp(prefix="bench-scale-template-"))
+    make_template(template)  # before Ray starts: its workers inherit where it is
+    init_ray(address=None, num_cpus=workers)
+    start_workers(workers)
+    one_run(db, 0, Plan(workers, workers, 1.0, 1))
+    return ("sqlite" if db is None else make_url(db).get_backend_name()), template
+
+
+def print_header(header: str) -> None:
+    """A Markdown table's header, right-aligned columns."""
+    print(header)
+    print("|--:" * (header.count("|") - 1) + "|")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -315,20 +321,13 @@ def main() -> None:
     args = parser.parse_args()
     plans: list[Plan] = args.runs
     most = max(p.workers for p in plans)
-    template = Path(tempfile.mkdtemp(prefix="bench-scale-template-"))
-    make_template(template)  # before Ray starts: its workers inherit where it is
-    init_ray(address=None, num_cpus=most)
-    backend = "sqlite" if args.db is None else make_url(args.db).get_backend_name()
+    backend, template = prepare(args.db, most)
     print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}")
-    start_workers(most)
-    one_run(args.db, 0, Plan(most, most, 1.0, 1))  # the code paths once, before any timing
-    header = (
+    print_header(
         "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
         "| dispatch ms med | latency ms med [p90] | store ms med | submit ms med | CPU ms/result "
         "| update s |"
     )
-    print(header)
-    print("|--:" * (header.count("|") - 1) + "|")
     summary: dict[Plan, dict[str, list[float]]] = {}
     runs = [(r, plan) for r in range(args.repeats) for plan in plans]
     for n, (repeat, plan) in enumerate(runs, start=1):
@@ -343,9 +342,7 @@ def main() -> None:
             latency = [1000 * timings.latency[j] for j in ids]
             dispatch = statistics.median(1000 * timings.dispatch[j] for j in ids)
             store = statistics.median(1000 * timings.seconds["_store"][j] for j in ids)
-            submit = statistics.median(
-                1000 * (timings.seconds["_reuse"][j] + timings.seconds["_submit"][j]) for j in ids
-            )
+            submit = statistics.median(1000 * timings.seconds["_start"][j] for j in ids)
             stage = timings.stages[1 + it.index]  # after the pool's
             cpu = 1000 * stage.cpu / stage.results
             rate = len(ids) / it.wall

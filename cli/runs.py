@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import signal
 import sys
 from collections.abc import Sequence
@@ -32,10 +33,10 @@ from db.states import RunState
 if TYPE_CHECKING:
     from orchestrator.tracking import TrackedRun
 
-DATABASE_FAILED = 75
-"""The exit code when the database fails under a run (a server gone, disk full, locked past the
-busy timeout): what it stored is kept, and `resume` continues once it works (sysexits'
-EX_TEMPFAIL)."""
+STORAGE_FAILED = 75
+"""The exit code when what a run stores in fails under it: the database (a server gone, disk
+full, locked past the busy timeout) or the artifact folder (a full disk). What it stored is
+kept, and `resume` continues once it works (sysexits' EX_TEMPFAIL)."""
 
 
 def _drive(
@@ -50,9 +51,10 @@ def _drive(
 ) -> None:
     """Drive run `run_id` to its end with progress bars, and log it to the config's trackers and
     `trackers`; then print its one-line summary; exit 1 if it failed, 130 on Ctrl-C or SIGTERM,
-    `DATABASE_FAILED` when the database fails (both after saying how to resume)."""
+    `STORAGE_FAILED` when the database or an artifact write fails (both after saying how to
+    resume)."""
     from cli.console import RichReporter
-    from orchestrator.artifacts import storage_root
+    from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
     from orchestrator.reports import result_text, run_status, run_summary
@@ -60,7 +62,7 @@ def _drive(
 
     root = storage_root(storage)
     run = TrackedRun.of(engine, run_id, root)
-    names = list(dict.fromkeys([*run.config.get("trackers", []), *trackers]))
+    names = run.trackers(trackers)
     with user_errors():
         check_trackers(names)
         dispatcher = RayDispatcher(workers=workers, address=address)
@@ -92,7 +94,15 @@ def _drive(
         fail(
             f"run {run_id} stopped: the database failed ({reason}); what it stored is kept: "
             f"once it works again, continue with `{again}`",
-            code=DATABASE_FAILED,
+            code=STORAGE_FAILED,
+        )
+    except ArtifactWriteError as err:
+        full = err.errno in (errno.ENOSPC, errno.EDQUOT)  # EDQUOT: a quota's
+        fail(
+            f"run {run_id} stopped: {'the storage is full' if full else 'the storage failed'} "
+            f"({err.strerror}: {err.filename}); finished trainings are kept: once "
+            f"{'there is space' if full else 'it works'} again, continue with `{again}`",
+            code=STORAGE_FAILED,
         )
     with session_scope(engine) as session:
         status = run_status(session, run_id)
@@ -119,17 +129,16 @@ def _drive(
 def _pictures(engine: Engine, run: TrackedRun) -> list[Path]:
     """What the MLflow tracker stores with a done run: the `plot` figure and a GIF of the best
     model's rollout (seed 0), written into the run's storage folder."""
-    from cli.plots import run_figure, save_figure
-    from orchestrator.reports import candidate_features, pool_at, run_status
+    from cli.plots import save_figure, stored_run_figure
     from orchestrator.standalone import render_model
 
     plot, gif = run.folder / "plot.png", run.folder / "best.gif"
     with session_scope(engine) as session:
-        status = run_status(session, run.run_id)
-        candidates = candidate_features(session, run.run_id)
-        reference = pool_at(session, run.run_id, -1)
-    save_figure(run_figure(status, candidates, reference=reference), plot)
-    render_model(engine, status["best_model"], gif)
+        save_figure(stored_run_figure(session, run.run_id), plot)
+        best_model = get_run(session, run.run_id).best_model_id
+    if best_model is None:  # no iteration was updated
+        return [plot]
+    render_model(engine, best_model, gif)
     return [plot, gif]
 
 

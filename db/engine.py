@@ -14,13 +14,14 @@ import sqlite3
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import orjson
 from sqlalchemy import Engine, create_engine, event, exc
 from sqlalchemy.engine import make_url
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 
 DEFAULT_DB_URL = "sqlite:///minsub.db"
 DB_ENV = "MINSUB_DB"
@@ -168,7 +169,8 @@ def session_scope(engine: Engine) -> Iterator[Session]:
 def _connected(engine: Engine) -> Session:
     """A new session with its connection checked out (and pinged): on SQLite at once, on a
     server tried every second for up to `RECONNECT_FOR` seconds."""
-    factory = sessionmaker(bind=engine, expire_on_commit=False)
+    # A plain Session: `sessionmaker` would make a Session subclass per call (0.5 ms a result).
+    factory = partial(Session, bind=engine, expire_on_commit=False)
     if engine.dialect.name == "sqlite":
         return factory()
     deadline = time.monotonic() + RECONNECT_FOR

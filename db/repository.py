@@ -7,6 +7,7 @@ however many rows it touches, commits or rolls back as one transaction.
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import socket
 from collections.abc import Collection, Iterable, Mapping, Sequence
@@ -19,7 +20,6 @@ from numpy.typing import NDArray
 from sqlalchemy import (
     ColumnElement,
     Connection,
-    RowMapping,
     delete,
     func,
     insert,
@@ -131,21 +131,25 @@ def reused_job_count(session: Session, run_id: int) -> int:
     return int(session.scalar(query) or 0)
 
 
-def finished_job(
-    session: Session, training_key: str, *, other_than: int
-) -> tuple[Job, Model] | None:
-    """The first done job (of any run) with this key, other than job `other_than`, and its
-    model (the one it trained, or for a report job the one it evaluated); None when that job
-    was never done here."""
+def finished_jobs(session: Session, training_keys: Collection[str]) -> dict[str, int]:
+    """Per key of `training_keys`, the first done job (of any run) with it whose model is
+    stored (the one it trained, or for a report job the one it evaluated); keys never done
+    here are left out. One query for a batch of submissions (`JobRunner`)."""
     query = (
-        select(Job, Model)
+        select(Job.training_key, func.min(Job.id))
         .join(Model, Job.model_id == Model.id)
-        .where(Job.training_key == training_key, Job.state == JobState.DONE, Job.id != other_than)
-        .order_by(Job.id)
-        .limit(1)
+        .where(Job.training_key.in_(list(training_keys)), Job.state == JobState.DONE)
+        .group_by(Job.training_key)
     )
-    row = session.execute(query).first()
-    return None if row is None else (row[0], row[1])
+    return {key: job_id for key, job_id in session.execute(query) if key is not None}
+
+
+def jobs_by_id(session: Session, job_ids: Collection[int]) -> list[Job]:
+    """The jobs `job_ids`, in one query; each must exist."""
+    jobs = list(session.scalars(select(Job).where(Job.id.in_(list(job_ids)))))
+    if missing := set(job_ids) - {job.id for job in jobs}:
+        raise StoredStateError(f"jobs {sorted(missing)} do not exist in this database")
+    return jobs
 
 
 def episode_copies(
@@ -298,13 +302,19 @@ def store_episode_arrays(connection: Connection, keys: Collection[EpisodeKey]) -
     )
     rows = connection.execute(query).all()
     connection.execute(delete(EpisodeArrays).where(*_among(stored, keys)))
-    connection.execute(
-        insert(EpisodeArrays),
-        [
-            _array_row(key, list(episodes))
-            for key, episodes in itertools.groupby(rows, key=lambda r: tuple(r[:3]))
-        ],
-    )
+    _insert_arrays(connection, rows)
+
+
+def _insert_arrays(connection: Connection, episodes: Sequence[Any]) -> list[dict[str, Any]]:
+    """Insert the `episode_arrays` rows of `episodes` (tuples as `store_episode_arrays` selects
+    them, by key then seed index); returns them."""
+    arrays = [
+        _array_row(key, list(group))
+        for key, group in itertools.groupby(episodes, key=lambda e: tuple(e[:3]))
+    ]
+    if arrays:
+        connection.execute(insert(EpisodeArrays), arrays)
+    return arrays
 
 
 def _among(
@@ -361,7 +371,7 @@ def episodes_of(
     return EpisodeTable.concatenate([_table(row) for row in session.execute(query).mappings()])
 
 
-def _table(row: RowMapping) -> EpisodeTable:
+def _table(row: Mapping[Any, Any]) -> EpisodeTable:
     """One `episode_arrays` row as a table."""
     column = {name: np.frombuffer(row[name], dtype=dtype) for name, dtype in _STORED.items()}
     components = tuple(row["components"])
@@ -440,8 +450,42 @@ def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:
     """Store episode rows (each with its `purpose`), and rewrite the `episode_arrays` of every
     (model, env, purpose) they add to, in the same transaction."""
     _bulk_insert(session, Episode.__table__, rows)
-    keys = {(r["model_id"], r["env_id"], str(EpisodePurpose(r["purpose"]))) for r in rows}
-    store_episode_arrays(session.connection(), keys)
+    store_episode_arrays(session.connection(), {_key(r) for r in rows})
+
+
+def add_model_episodes(
+    session: Session, rows: list[dict[str, Any]]
+) -> dict[EpisodeKey, EpisodeTable]:
+    """Store the episodes of a model made in this transaction (it has none stored before), as
+    `add_episodes` does; its `episode_arrays` are made from `rows` instead of read back (nothing
+    to merge: 4 ms a result, profiled). Returns them as `episodes_of` reads them back."""
+    _bulk_insert(session, Episode.__table__, rows)
+    # Values as they read back: SQLite stores a real -0.0 as the integer 0 (x + 0.0 is x, but
+    # 0.0 for -0.0; x + -0.0 is x), JSON a non-finite number as a null.
+    zero = 0.0 if session.get_bind().dialect.name == "sqlite" else -0.0
+    # Ordered as the query of `store_episode_arrays` orders them: ties of seed index by id, i.e.
+    # in row order (a stable sort).
+    episodes = sorted(
+        (
+            (
+                *_key(r),
+                r["seed_index"],
+                r["length"],
+                r["horizon"],
+                r["outcome"],
+                r["env_return"] + zero,
+                {c: v if v is None or math.isfinite(v) else None for c, v in r["costs"].items()},
+            )
+            for r in rows
+        ),
+        key=lambda e: e[:4],
+    )
+    arrays = _insert_arrays(session.connection(), episodes)
+    return {(a["model_id"], a["env_id"], a["purpose"]): _table(a) for a in arrays}
+
+
+def _key(row: Mapping[str, Any]) -> EpisodeKey:
+    return row["model_id"], row["env_id"], str(EpisodePurpose(row["purpose"]))
 
 
 # The run lock ------------------------------------------------------------------------------------

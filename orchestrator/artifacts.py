@@ -9,6 +9,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from orchestrator.failpoints import disk_full
+
 DEFAULT_STORAGE = "minsub-runs"
 STORAGE_ENV = "MINSUB_STORAGE"
 """The environment variable that names the artifact folder when `--storage` is not given."""
@@ -23,14 +25,29 @@ def run_folder(root: Path, run_id: int) -> Path:
     return root / f"run-{run_id}"
 
 
+class ArtifactWriteError(OSError):
+    """An artifact could not be written (a full disk, a read-only or vanished mount): `errno`
+    and `strerror` are the cause's, `filename` the artifact's path; nothing of it is left."""
+
+
 def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
+    """Write `data` as `folder/models/<digest>.zip`, whole or not at all: through a temporary
+    file renamed into place, which is removed when anything fails (`ArtifactWriteError`)."""
     path = folder / "models" / f"{digest}.zip"
     if path.exists():
         return path.resolve()
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tmp.open("wb") as file:
+            file.write(data)
+            disk_full()
+        os.replace(tmp, path)
+    except OSError as err:
+        # A write's error names no file (only an open's does): say which artifact it was.
+        raise ArtifactWriteError(err.errno, err.strerror or str(err), str(path)) from err
+    finally:
+        tmp.unlink(missing_ok=True)  # gone already once renamed
     return path.resolve()
 
 

@@ -3,12 +3,14 @@ on the coordinator the n-th time (default 1st) it passes `failpoint(name)`. KIND
 itself: `KILL` (the default; a crash), `INT` (a Ctrl-C at an exact moment) or `STOP` (frozen
 until a `SIGCONT`, so that a test can restart its database server meanwhile); or a failed
 commit: `FULL` (disk full) or `LOCKED` (database locked past the busy timeout) make the next
-commit of this process fail with the error the database driver raises for it. Unset, a
-failpoint costs a dict lookup.
+commit of this process fail with the error the database driver raises for it; or a full disk
+under the artifacts: `ENOSPC` makes the next model artifact this process writes fail as a write
+to a full disk does (`disk_full`). Unset, a failpoint costs a dict lookup.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 from collections import Counter
@@ -19,6 +21,8 @@ _hits: Counter[str] = Counter()
 _SIGNALS = {"KILL": signal.SIGKILL, "INT": signal.SIGINT, "STOP": signal.SIGSTOP}
 _COMMIT_ERRORS = {"FULL": "database or disk is full", "LOCKED": "database is locked"}
 """SQLite's messages (SQLITE_FULL, SQLITE_BUSY)"""
+_armed: set[str] = set()
+"""the write faults armed (`ENOSPC`), each for the next write that checks it"""
 
 
 def failpoint(name: str) -> None:
@@ -34,6 +38,8 @@ def failpoint(name: str) -> None:
         return
     if kind in _COMMIT_ERRORS:
         _fail_next_commit(_COMMIT_ERRORS[kind])
+    elif kind == "ENOSPC":
+        _armed.add(kind)
     else:
         os.kill(os.getpid(), _SIGNALS[kind or "KILL"])
 
@@ -47,3 +53,11 @@ def _fail_next_commit(message: str) -> None:
         raise exc.OperationalError("COMMIT", None, error)
 
     event.listen(Engine, "commit", fail, once=True)
+
+
+def disk_full() -> None:
+    """Raise what a write to a full disk raises (no file name: a write, not an open), once an
+    `ENOSPC` failpoint has armed it; then never again."""
+    if "ENOSPC" in _armed:
+        _armed.discard("ENOSPC")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

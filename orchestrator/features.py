@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from db import repository as repo
 from db.models import Model, Run
-from db.repository import EpisodeTable, Member
+from db.repository import EpisodeKey, EpisodeTable, Member
 from db.states import EpisodePurpose
 from minsub_core import episode_features
 from orchestrator.config import ExperimentConfig
@@ -136,8 +136,18 @@ class FeatureStore:
         ).by_model()
         return {m: (self.space.normalised(table), table) for m, table in tables.items()}
 
-    def describe(self, session: Session, model: Model) -> None:
-        """Store the model's mean features and mean env return (for the views and `pool`)."""
-        episodes = repo.episodes_of(session, [model.id], self.env_id)
+    def describe(
+        self,
+        session: Session,
+        model: Model,
+        written: Mapping[EpisodeKey, EpisodeTable] | None = None,
+    ) -> None:
+        """Store the model's mean features and mean env return (for the views and `pool`), from
+        its selection episodes on the run's env: those `written` (a new model's, from
+        `repository.add_model_episodes`) when there, else read back."""
+        key = (model.id, self.env_id, EpisodePurpose.SELECTION)
+        episodes = written.get(key) if written is not None else None
+        if episodes is None:
+            episodes = repo.episodes_of(session, [model.id], self.env_id)
         model.features = self.space.as_dict(self.space.normalised(episodes).mean(axis=0))
         model.return_mean = float(episodes.returns.mean())

@@ -266,6 +266,8 @@ class JobRunner:
         self._known: set[int] = set()
         self._labels: dict[int, str] = {}
         self._kinds: dict[int, JobKind] = {}
+        self._keys: dict[int, str] = {}  # the training keys of the jobs known (0002 on)
+        self._last_shared: tuple[int, object] | None = None  # model id, dispatcher handle
 
     def run(self, job_ids: Sequence[int], *, background: Sequence[int] = ()) -> None:
         """Run `job_ids` until each is settled, keeping at most `workers` tasks in flight.
@@ -283,14 +285,7 @@ class JobRunner:
         self._known.update(job_ids, background)
         dispatcher = self.dispatcher
         while waiting:
-            while (
-                dispatcher.in_flight < dispatcher.workers
-                and (job_id := self._next_queued()) is not None
-            ):
-                if self.config.reuse_trainings and (label := self._reuse(job_id)) is not None:
-                    self._settled(job_id, f"{label} (reused)", waiting, ok=True)
-                    continue
-                self._labels[job_id] = self._submit(job_id)
+            self._fill(waiting)
             for outcome in dispatcher.wait(self.poll_interval):
                 state = self._store(outcome)
                 label = self._labels.pop(outcome.key)
@@ -310,53 +305,102 @@ class JobRunner:
                     self.reporter.job_progress(key, self._labels[key], done, total)
             self.heartbeat()
 
-    def _next_queued(self) -> int | None:
+    def _fill(self, waiting: set[int]) -> None:
+        """Reuse or submit queued jobs until every worker is busy or nothing is queued, looking
+        up the earlier trainings of as many jobs as there are free workers in one query."""
+        dispatcher = self.dispatcher
+        while (free := dispatcher.workers - dispatcher.in_flight) > 0 and (
+            batch := self._take(free)
+        ):
+            found = self._finished(batch) if self.config.reuse_trainings else {}
+            for job_id in batch:
+                label, reused = self._start(job_id, found)
+                if not reused:
+                    self._labels[job_id] = label
+                    continue
+                # The first done job of its key for the jobs after it if older than the one it
+                # reused, as a lookup of their own would find.
+                key = self._keys[job_id]
+                found[key] = min(found[key], job_id)
+                self._settled(job_id, f"{label} (reused)", waiting, ok=True)
+
+    def _take(self, count: int) -> list[int]:
+        """Up to `count` queued jobs, first those of the stage, then the background ones."""
+        taken: list[int] = []
         for queue in (self._queue_first, self._queue_later):
-            if queue:
-                return queue.popleft()
-        return None
+            while queue and len(taken) < count:
+                taken.append(queue.popleft())
+        return taken
+
+    def _finished(self, job_ids: Sequence[int]) -> dict[str, int]:
+        """Per training key of `job_ids`, the first done job with it (`repo.finished_jobs`)."""
+        keys = {self._keys[j] for j in job_ids if j in self._keys}
+        if not keys:
+            return {}
+        with session_scope(self.engine) as session:
+            return repo.finished_jobs(session, keys)
 
     def _settled(
         self, job_id: int, label: str, waiting: set[int], *, ok: bool, message: str = ""
     ) -> None:
         self._known.discard(job_id)
+        self._keys.pop(job_id, None)
         waiting.discard(job_id)
         self.reporter.job_finished(job_id, label, ok=ok, message=message)
         if ok:
             failpoint(f"{self._kinds.pop(job_id, 'job')}_job_stored")
 
-    def _submit(self, job_id: int) -> str:
+    def _start(self, job_id: int, found: Mapping[str, int]) -> tuple[str, bool]:
+        """Store what the same job done before (`found`, by training key) produced as this
+        job's, or else submit it, in one transaction. Returns the job's label and whether it
+        was reused."""
         with session_scope(self.engine) as session:
             job = repo.get_job(session, job_id)
             self._kinds[job_id] = job.kind
-            parent_id = job.spec["parent_model_id"]
-            parent_ref = None
-            if parent_id is not None:
-                parent = repo.get_model(session, parent_id)
-                data = read_artifact(Path(parent.artifact_path), parent.artifact_hash)
-                parent_ref = self.dispatcher.share(parent.id, data)
-            checkpoints = self.storage / "checkpoints" / f"job-{job.id}"
-            logs = None
-            if self.tensorboard_dir is not None:
-                logs = str(self.tensorboard_dir / f"job-{job.id}")
-            spec = JobSpec.from_json(
-                job.spec, checkpoint_dir=str(checkpoints), tensorboard_dir=logs
-            )
-            task_id = self.dispatcher.submit(job.id, spec, parent_ref)
-            if job.model_id is None:  # a remake (`_remakes`) stays done: its model is kept
-                job.state = JobState.RUNNING
-            job.attempts += 1
-            job.started_at, job.ray_task_id = utcnow(), task_id
-            return job_label(job)
+            done_id = None if job.training_key is None else found.get(job.training_key)
+            # A remake (`_remakes`) is done already: it trains again to remake its artifact.
+            if done_id is not None and job.model_id is None and self._reuse(session, job, done_id):
+                return job_label(job), True
+            self._submit(session, job)
+            return job_label(job), False
+
+    def _submit(self, session: Session, job: Job) -> None:
+        parent_id = job.spec["parent_model_id"]
+        parent_ref = None if parent_id is None else self._shared(session, parent_id)
+        checkpoints = self.storage / "checkpoints" / f"job-{job.id}"
+        logs = None
+        if self.tensorboard_dir is not None:
+            logs = str(self.tensorboard_dir / f"job-{job.id}")
+        spec = JobSpec.from_json(job.spec, checkpoint_dir=str(checkpoints), tensorboard_dir=logs)
+        task_id = self.dispatcher.submit(job.id, spec, parent_ref)
+        if job.model_id is None:  # a remake (`_remakes`) stays done: its model is kept
+            job.state = JobState.RUNNING
+        job.attempts += 1
+        job.started_at, job.ray_task_id = utcnow(), task_id
+
+    def _shared(self, session: Session, model_id: int) -> object:
+        """The dispatcher's handle to model `model_id`'s artifact, read and its hash checked
+        only when it is not the last one shared: an iteration's candidates all start from one
+        parent, and a model's report jobs are queued one after another (a read and a check
+        took 20 to 29 ms a submission)."""
+        if self._last_shared is None or self._last_shared[0] != model_id:
+            model = repo.get_model(session, model_id)
+            data = read_artifact(Path(model.artifact_path), model.artifact_hash)
+            self._last_shared = model_id, self.dispatcher.share(model_id, data)
+        return self._last_shared[1]
 
     def _remakes(self, job_ids: Sequence[int]) -> list[int]:
-        """The done trainings that made the models `job_ids` start from or evaluate, where the
-        model's artifact is missing or does not match its hash: each is trained again, which
-        remakes the same artifact (`_store`). Raises `ArtifactDamagedError` for a damaged
-        artifact that no training made (an `sb3` demonstrator's)."""
+        """The done trainings that made the models the new jobs `job_ids` start from or
+        evaluate, where the model's artifact is missing or does not match its hash: each is
+        trained again, which remakes the same artifact (`_store`). Raises
+        `ArtifactDamagedError` for a damaged artifact that no training made (an `sb3`
+        demonstrator's). The jobs' training keys (what `_fill` looks up) are noted on the way:
+        the jobs are loaded once, here."""
         remakes = []
         with session_scope(self.engine) as session:
-            parents = {repo.get_job(session, j).spec["parent_model_id"] for j in job_ids}
+            jobs = repo.jobs_by_id(session, job_ids)
+            self._keys.update((j.id, j.training_key) for j in jobs if j.training_key is not None)
+            parents = {job.spec["parent_model_id"] for job in jobs}
             for model in (repo.get_model(session, m) for m in sorted(parents - {None})):
                 try:
                     read_artifact(Path(model.artifact_path), model.artifact_hash)
@@ -372,52 +416,50 @@ class JobRunner:
                     remakes.append(maker.id)
         return remakes
 
-    def _reuse(self, job_id: int) -> str | None:
-        """Store what the same job done before (in this or another run) produced, as this job's
-        (one transaction): a training's model and selection episodes, a report's episodes.
-        Returns the job's label, or None (it must run) when there is none or a training's
-        artifact is gone or damaged."""
-        with session_scope(self.engine) as session:
-            job = repo.get_job(session, job_id)
-            self._kinds[job_id] = job.kind
-            if job.training_key is None or job.model_id is not None:  # before 0002; a remake
-                return None
-            found = repo.finished_job(session, job.training_key, other_than=job.id)
-            if found is None:
-                return None
-            reused, done = found
-            if evaluates(job):
-                target = repo.get_model(session, job.spec["parent_model_id"])
-                purpose = evaluation_purpose(job.kind)
-                copies = repo.episode_copies(
-                    session,
-                    done.id,
-                    target.id,
-                    purpose=evaluation_purpose(reused.kind),
-                    seeds=job.spec["eval_seeds"],
-                )
-                repo.add_episodes(session, [{**row, "purpose": purpose} for row in copies])
-                self._settle(session, job, target)
-            else:
-                try:
-                    data = read_artifact(Path(done.artifact_path), done.artifact_hash)
-                except Exception as err:  # gone, undecodable or no longer matching its hash
-                    self.log.warning("job %s trains: its earlier artifact: %s", job.id, err)
-                    return None
-                path = write_artifact(self.storage, data, done.artifact_hash)
-                model = self._add_model(
-                    session, job, timesteps=done.timesteps, digest=done.artifact_hash, path=path
-                )
-                copies = repo.episode_copies(
-                    session, done.id, model.id, purpose=EpisodePurpose.SELECTION
-                )
-                repo.add_episodes(session, copies)
-                self._settle(session, job, model)
-            job.reused_job_id = reused.id
-            job.started_at = job.finished_at = utcnow()
-            job.train_seconds = job.eval_seconds = 0.0
-            self.log.info("job %s reused job %s", job.id, reused.id)
-            return job_label(job)
+    def _reuse(self, session: Session, job: Job, done_id: int) -> bool:
+        """Store what job `done_id` (done before, in this or another run, with the same
+        training key) produced, as `job`'s: a training's model and selection episodes, a
+        report's episodes. False (it must run) when a training's artifact is gone or
+        damaged."""
+        done = repo.get_job(session, done_id)
+        if done.model_id is None:
+            raise repo.StoredStateError(f"job {done.id} is done without a model")
+        model_done = repo.get_model(session, done.model_id)
+        if evaluates(job):
+            target = repo.get_model(session, job.spec["parent_model_id"])
+            purpose = evaluation_purpose(job.kind)
+            copies = repo.episode_copies(
+                session,
+                model_done.id,
+                target.id,
+                purpose=evaluation_purpose(done.kind),
+                seeds=job.spec["eval_seeds"],
+            )
+            repo.add_episodes(session, [{**row, "purpose": purpose} for row in copies])
+            self._settle(session, job, target)
+        else:
+            try:
+                data = read_artifact(Path(model_done.artifact_path), model_done.artifact_hash)
+            except Exception as err:  # gone, undecodable or no longer matching its hash
+                self.log.warning("job %s trains: its earlier artifact: %s", job.id, err)
+                return False
+            path = write_artifact(self.storage, data, model_done.artifact_hash)
+            model = self._add_model(
+                session,
+                job,
+                timesteps=model_done.timesteps,
+                digest=model_done.artifact_hash,
+                path=path,
+            )
+            copies = repo.episode_copies(
+                session, model_done.id, model.id, purpose=EpisodePurpose.SELECTION
+            )
+            self._settle(session, job, model, repo.add_model_episodes(session, copies))
+        job.reused_job_id = done.id
+        job.started_at = job.finished_at = utcnow()
+        job.train_seconds = job.eval_seconds = 0.0
+        self.log.info("job %s reused job %s", job.id, done.id)
+        return True
 
     def _store(self, outcome: TaskOutcome) -> JobState:
         """Store one task's outcome in one transaction; returns the job's new state (`done`,
@@ -464,8 +506,7 @@ class JobRunner:
                 session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
             )
             rows = episode_rows(model.id, result.episodes, job.spec["eval_seeds"])
-            repo.add_episodes(session, rows)
-            self._settle(session, job, model)
+            self._settle(session, job, model, repo.add_model_episodes(session, rows))
             return job.state
 
     def _remade(self, job: Job, model: Model, digest: str, path: Path) -> JobState:
@@ -503,11 +544,18 @@ class JobRunner:
         session.flush()
         return model
 
-    def _settle(self, session: Session, job: Job, model: Model) -> None:
+    def _settle(
+        self,
+        session: Session,
+        job: Job,
+        model: Model,
+        written: Mapping[repo.EpisodeKey, repo.EpisodeTable] | None = None,
+    ) -> None:
         """The job is done with `model` (the one it trained, or the one it evaluated), whose
-        episodes are stored; a report changes no model's description."""
+        episodes are stored (`written`: those of a new model, as written); a report changes no
+        model's description."""
         if self.features.space.scales is not None and job.kind != JobKind.REPORT:
-            self.features.describe(session, model)
+            self.features.describe(session, model, written)
         job.state, job.model_id = JobState.DONE, model.id
         job.error = job.traceback = job.log_tail = None
 

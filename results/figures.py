@@ -180,6 +180,7 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
             out["runs"][name] = entry
         out["arms"] = _arms(out["runs"])
         out["experts_vs_novices"] = _cross(session, runs)
+        out["variance"] = _variance(session, runs, out["runs"])
         out["cpu_hours"] = _cpu_hours(session, [s.run.id for s in runs.values()])
     return out
 
@@ -231,6 +232,70 @@ def _cross(session: Session, runs: dict[str, StoredRun]) -> list[dict[str, Any]]
     return rows
 
 
+def _variance(
+    session: Session, runs: dict[str, StoredRun], numbers: dict[str, Any]
+) -> dict[str, Any]:
+    """Question 5: does choosing among S candidates per iteration tame PPO's variance?
+
+    `across_seeds`: per arm, the spread over run seeds of the result's held-out return (report
+    episodes). `candidates`: per MinSub iteration, over run seeds, the selection returns of every
+    single candidate against those of the chosen learner (selection episodes: the ones that chose
+    it, so the chosen one's level is biased upwards, its spread less so)."""
+    across = {}
+    for arm in ARMS:
+        values = [
+            r["result"]["report_return_mean"]
+            for n, r in sorted(numbers.items())
+            if n.startswith(f"{arm}/seed=") and r["result"]
+        ]
+        if values:
+            x = np.asarray(values)
+            across[arm] = {
+                "n": len(x),
+                "std": float(x.std(ddof=1)) if len(x) > 1 else None,
+                "min": float(x.min()),
+                "max": float(x.max()),
+            }
+    per_iteration: dict[int, dict[str, list[float]]] = {}
+    for name, stored in sorted(runs.items()):
+        if not name.startswith("minsub/seed="):
+            continue
+        rows = session.execute(
+            select(Job.iteration, Model.id, Model.return_mean)
+            .join(Model, Model.id == Job.model_id)
+            .where(Job.run_id == stored.run.id, Job.kind == JobKind.CANDIDATE)
+            .where(Job.state == JobState.DONE)
+        ).all()
+        chosen = dict(
+            session.execute(
+                select(Iteration.index, Iteration.chosen_model_id).where(
+                    Iteration.run_id == stored.run.id
+                )
+            ).all()
+        )
+        for t, model_id, ret in rows:
+            if ret is None:  # not described: a run without feature scales yet
+                continue
+            entry = per_iteration.setdefault(int(t), {"candidates": [], "chosen": []})
+            entry["candidates"].append(float(ret))
+            if chosen.get(t) == model_id:
+                entry["chosen"].append(float(ret))
+    candidates = {
+        t: {
+            what: {
+                "n": len(v),
+                "mean": float(np.mean(v)),
+                "std": float(np.std(v, ddof=1)) if len(v) > 1 else None,
+                "min": float(np.min(v)),
+            }
+            for what, v in entry.items()
+            if v
+        }
+        for t, entry in sorted(per_iteration.items())
+    }
+    return {"across_seeds": across, "candidates": candidates, "points": per_iteration}
+
+
 def _cpu_hours(session: Session, run_ids: list[int]) -> float:
     """Worker hours of every job these runs ran themselves (reused jobs cost nothing)."""
     jobs = session.scalars(
@@ -280,11 +345,12 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
                 marker=".",
                 label=label if i == 0 else None,
             )
-    ax.set_xlabel("environment steps (millions; MinSub's include its novice pool's)")
-    ax.set_ylabel("held-out return of the iteration's learner")
-    ax.set_title("BipedalWalker-v3: each line one run seed (20 report episodes a point)")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    _label(
+        ax,
+        "environment steps (millions; MinSub's include its novice pool's)",
+        "held-out return of the iteration's learner",
+        "BipedalWalker-v3: each line one run seed (20 report episodes a point)",
+    )
     written.append(_save(fig, img / "results_curves.png"))
 
     # Per seed: the result's held-out gamma and return, and its Hardcore return, per arm.
@@ -307,7 +373,41 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8)
     written.append(_save(fig, img / "results_per_seed.png"))
+
+    # Question 5: every MinSub candidate's selection return per iteration, and the chosen ones.
+    points = numbers["variance"]["points"]
+    if points:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for t, entry in sorted(points.items()):
+            for what, colour, offset in (
+                ("candidates", "tab:gray", -0.1),
+                ("chosen", "tab:blue", 0.1),
+            ):
+                ys = entry[what]
+                ax.scatter(
+                    [t + offset] * len(ys),
+                    ys,
+                    color=colour,
+                    s=14,
+                    alpha=0.7,
+                    label=what if t == min(points) else None,
+                )
+        _label(
+            ax,
+            "iteration",
+            "selection return (M episodes)",
+            "MinSub runs: single candidates against the chosen learner, all seeds",
+        )
+        written.append(_save(fig, img / "results_variance.png"))
     return written
+
+
+def _label(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
 
 
 def _save(fig: Any, path: Path) -> Path:

@@ -13,7 +13,7 @@ from sqlalchemy import JSON, column, insert, select, table, text
 
 from db.engine import make_engine, session_scope
 from db.models import EpisodeArrays
-from db.repository import add_episodes, episodes_of
+from db.repository import add_episodes, add_model_episodes, episodes_of
 from db.schema import check_schema, upgrade
 from db.states import EpisodePurpose
 from minsub_core import episode_features
@@ -228,3 +228,39 @@ def test_episodes_are_by_model_then_seed_index(url: str, ids: list[int]) -> None
     stored = ((1, 0), (1, 1), (1, 2), (2, 0), (2, 1))
     assert read.model_ids.tolist() == [m for m, _ in stored if m in ids]
     assert read.seed_index.tolist() == [s for m, s in stored if m in ids]
+
+
+def test_a_new_models_arrays_made_from_its_rows_are_those_read_back(url: str) -> None:
+    # Ties of seed index (by row order), several envs and purposes, a null, a missing component,
+    # non-finite costs (JSON stores them as nulls) and returns of -0.0 (`_episode`'s seed 0;
+    # SQLite reads them back as 0.0).
+    rows = [
+        *EPISODES[:3],
+        _episode(1, 1, costs={"time": float("inf"), "effort": float("nan"), "precision": None}),
+        *EPISODES[3:6],
+        _episode(1, 0, "report", costs={"time": -float("inf"), "effort": 2.0, "precision": 1.0}),
+    ]
+    engine = make_engine(url)
+    upgrade(engine)
+    _models(url, 2)
+    with session_scope(engine) as session:
+        add_episodes(session, rows)  # model 1: read back from its rows
+        made = add_model_episodes(session, [{**r, "model_id": 2} for r in rows])
+    with session_scope(engine) as session:
+        arrays = {
+            (a.model_id, a.env_id, a.purpose): [getattr(a, c.name) for c in COLUMNS]
+            for a in session.scalars(select(EpisodeArrays))
+        }
+        assert {(m, e, p): v for (m, e, p), v in arrays.items() if m == 2} == {
+            (2, e, p): v for (m, e, p), v in arrays.items() if m == 1
+        }
+        assert sorted(made) == sorted(k for k in arrays if k[0] == 2)
+        for (model_id, env_id, purpose), episodes in made.items():
+            read = episodes_of(session, [model_id], env_id, purpose=EpisodePurpose(purpose))
+            for name in ("model_ids", "seed_index", "lengths", "horizons", "failed", "returns"):
+                assert np.array_equal(getattr(episodes, name), getattr(read, name)), name
+            assert episodes.components == read.components
+            assert np.array_equal(episodes.costs, read.costs, equal_nan=True)
+
+
+COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name not in ("id", "model_id")]

@@ -1,5 +1,6 @@
 """Faults a run survives (docs/CLUSTER.md, "What survives what"): its PostgreSQL server restarted
-under it, a commit that fails, an artifact damaged before a resume. Each ends in exactly the state
+under it, a write that fails (a commit; an artifact on a full disk), an artifact damaged before
+a resume. Each ends in exactly the state
 of an uninterrupted run, with nothing lost and nothing trained twice but the jobs in flight.
 
 Each coordinator is a real `minsub-orch` process on a Ray cluster shared by this module, driven
@@ -10,6 +11,7 @@ fails").
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import subprocess
@@ -21,11 +23,12 @@ from typing import Any
 import pytest
 from sqlalchemy import select
 
-from cli.runs import DATABASE_FAILED
+from cli.runs import STORAGE_FAILED
 from db.engine import make_engine, session_scope
 from db.models import Iteration, Job, Model
-from orchestrator.artifacts import read_artifact
+from orchestrator.artifacts import ArtifactWriteError, read_artifact, write_artifact
 from orchestrator.config import config_to_toml
+from orchestrator.failpoints import failpoint
 from tests.support import (
     CLI,
     PostgresServer,
@@ -79,15 +82,22 @@ def args(url: str, cluster: str, storage: Path) -> list[str]:
     return ["--address", cluster, "--db", url, "--storage", str(storage)]
 
 
-def assert_resumed_as_uninterrupted(
-    url: str, before: dict[tuple[str, int, int], tuple[str, int]], reference: dict[str, Any]
-) -> None:
-    """No job done before the fault was trained again, none is left open, and the run decided
-    what the uninterrupted one did."""
-    after = job_snapshot(url)
+Jobs = dict[tuple[str, int, int], tuple[str, int]]
+"""`job_snapshot`'s: (kind, iteration, slot) -> (state, attempts)"""
+
+
+def assert_kept(before: Jobs, after: Jobs) -> None:
+    """No job done in `before` was trained again by `after`."""
     for key, (state, attempts) in before.items():
         if state == "done":
             assert after[key] == ("done", attempts), key
+
+
+def assert_resumed_as_uninterrupted(url: str, before: Jobs, reference: dict[str, Any]) -> None:
+    """No job done before the fault was trained again, none is left open, and the run decided
+    what the uninterrupted one did."""
+    after = job_snapshot(url)
+    assert_kept(before, after)
     assert all(state == "done" for state, _ in after.values())
     assert final_state(url, 1) == reference
 
@@ -169,7 +179,7 @@ def test_a_postgres_restart_inside_a_transaction_stops_the_run_and_resume_ends_i
     postgres.stop()
     postgres.start()
     run.go_on()
-    assert run.exit_code() == DATABASE_FAILED, run.output()
+    assert run.exit_code() == STORAGE_FAILED, run.output()
     assert f"continue with `minsub-orch resume 1 --db {url}`" in run.output()
     before = job_snapshot(url)
     resumed = minsub(["resume", "1", *common])
@@ -177,36 +187,80 @@ def test_a_postgres_restart_inside_a_transaction_stops_the_run_and_resume_ends_i
     assert_resumed_as_uninterrupted(url, before, reference)
 
 
-@pytest.mark.parametrize(
-    ("failpoint", "message"),
-    [
-        ("before_update:1:FULL", "database or disk is full"),  # the update's commit
-        ("candidate_job_stored:1:LOCKED", "database is locked"),  # the next one after a job's
-    ],
-)
-def test_a_failed_commit_stops_the_run_cleanly_and_resume_ends_it(
-    failpoint: str,
-    message: str,
-    ray_cluster: str,
-    config_file: Path,
-    reference: dict[str, Any],
-    tmp_path: Path,
-) -> None:
-    url = f"sqlite:///{tmp_path / 'minsub.db'}"
-    common = args(url, ray_cluster, tmp_path / "runs")
-    failed = minsub(
-        ["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint}
-    )
-    assert failed.returncode == DATABASE_FAILED, failed.stdout + failed.stderr
-    [line] = [x for x in failed.stderr.splitlines() if x.startswith("error: run 1 stopped")]
-    assert f"the database failed ({message})" in line
+def stopped_by_a_failed_write(
+    command: list[str], failpoint: str, *, url: str, storage: Path, done_before: Jobs
+) -> tuple[str, Jobs]:
+    """`minsub-orch COMMAND` stopped by `failpoint`: exit `STORAGE_FAILED` and one line that ends
+    with the resume command, a sound database, no artifact half-written (its temporary file),
+    and every job done before (`done_before`) kept as it was. Returns that line and the jobs."""
+    failed = minsub(command, env={"MINSUB_FAILPOINT": failpoint})
+    assert failed.returncode == STORAGE_FAILED, failed.stdout + failed.stderr
+    [line] = [x for x in failed.stderr.splitlines() if x.startswith("error: run 1 stopped: ")]
     assert line.endswith(f"continue with `minsub-orch resume 1 --db {url}`")
     assert integrity(url) == "ok"
-    before = job_snapshot(url)
+    assert not [p.name for p in storage.rglob("*") if ".tmp" in p.name]
+    jobs = job_snapshot(url)
+    assert_kept(done_before, jobs)
+    return line, jobs
+
+
+def test_each_failed_write_stops_the_run_cleanly_and_resume_ends_it(
+    ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    """A full disk under an artifact, a full database and a locked one, met by one run in turn
+    (one run for the three: they share the stop and the resume, and each launch or resume of a
+    run costs seconds); the last resume ends as an uninterrupted run."""
+    url, storage = f"sqlite:///{tmp_path / 'minsub.db'}", tmp_path / "runs"
+    common = args(url, ray_cluster, storage)
+    # The first candidate is stored; the next artifact written (the other one's) is refused.
+    line, jobs = stopped_by_a_failed_write(
+        ["launch", "--config", str(config_file), *common],
+        "candidate_job_stored:1:ENOSPC",
+        url=url,
+        storage=storage,
+        done_before={},
+    )
+    assert "stopped: the storage is full (No space left on device: " in line
+    assert "; finished trainings are kept: once there is space again, " in line
+    refused = Path(line.split("device: ", 1)[1].split(");", 1)[0])
+    assert refused.parent == storage / "run-1" / "models"
+    assert not refused.exists()
+    assert ("candidate", "done") in {(kind, state) for (kind, _, _), (state, _) in jobs.items()}
+    # Resumed, that candidate trains again and its artifact is written; the update's commit
+    # fails (the database's disk full).
+    line, jobs = stopped_by_a_failed_write(
+        ["resume", "1", *common], "before_update:1:FULL", url=url, storage=storage, done_before=jobs
+    )
+    assert "stopped: the database failed (database or disk is full); " in line
+    assert refused.exists()
+    # Resumed again: the commit after iteration 1's first stored candidate finds it locked.
+    line, jobs = stopped_by_a_failed_write(
+        ["resume", "1", *common],
+        "candidate_job_stored:1:LOCKED",
+        url=url,
+        storage=storage,
+        done_before=jobs,
+    )
+    assert "stopped: the database failed (database is locked); " in line
     resumed = minsub(["resume", "1", *common])
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert integrity(url) == "ok"
-    assert_resumed_as_uninterrupted(url, before, reference)
+    assert_resumed_as_uninterrupted(url, jobs, reference)
+
+
+def test_an_artifact_the_disk_refuses_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MINSUB_FAILPOINT", "here:1:ENOSPC")
+    failpoint("here")
+    data = b"a model" * 10_000
+    with pytest.raises(ArtifactWriteError) as raised:
+        write_artifact(tmp_path, data, "abc")
+    path = tmp_path / "models" / "abc.zip"
+    assert (raised.value.errno, raised.value.filename) == (errno.ENOSPC, str(path))
+    assert list(path.parent.iterdir()) == []
+    # Armed once: the next write is whole.
+    assert write_artifact(tmp_path, data, "abc").read_bytes() == data
 
 
 def test_a_damaged_artifact_a_later_job_needs_is_remade_on_resume(

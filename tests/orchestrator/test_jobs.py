@@ -1,0 +1,98 @@
+"""`JobRunner`'s shortcuts on the way from an outcome to the database: a new model's episode arrays
+made from its rows, its description from them, and a parent's artifact read once for the jobs
+that start from it (or evaluate it) one after another."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+
+from db.engine import make_engine, session_scope
+from db.models import EpisodeArrays, Job, Model, Run
+from db.repository import episodes_of, store_episode_arrays
+from db.schema import upgrade
+from db.states import JobKind, RunState
+from orchestrator import jobs as jobs_module
+from orchestrator.config import ExperimentConfig
+from orchestrator.coordinator import Coordinator, create_run
+from orchestrator.features import FeatureStore
+from tests.orchestrator.scripted import ScriptedDispatcher
+from tests.orchestrator.test_tracking import costs, report_costs
+from tests.support import tiny_config
+
+COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name != "id"]
+
+
+def _drive(tmp_path: Path, config: ExperimentConfig) -> tuple[str, ScriptedDispatcher]:
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, config)
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    assert coordinator.drive() == RunState.DONE
+    return url, dispatcher
+
+
+def _arrays(url: str) -> dict[tuple[Any, ...], list[Any]]:
+    with session_scope(make_engine(url)) as session:
+        rows = session.execute(select(*COLUMNS)).all()
+    return {tuple(r[:3]): list(r) for r in rows}
+
+
+def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    reads: list[str] = []  # the artifacts read to be shared, in turn
+    read, find = jobs_module.read_artifact, jobs_module.JobRunner._remakes
+    checking = False
+
+    def counted(path: Path, digest: str) -> bytes:
+        if not checking:
+            reads.append(str(path))
+        return read(path, digest)
+
+    def remakes(self: jobs_module.JobRunner, job_ids: Sequence[int]) -> list[int]:
+        nonlocal checking
+        checking = True
+        try:
+            return find(self, job_ids)
+        finally:
+            checking = False
+
+    monkeypatch.setattr(jobs_module, "read_artifact", counted)
+    monkeypatch.setattr(jobs_module.JobRunner, "_remakes", remakes)
+    # Reports in chunks (`REPORT_CHUNK`) added to models that have episodes already, and
+    # warm-started candidates, more of them than workers.
+    config = tiny_config(iterations=2, candidates=5, report_episodes=25, final_report_episodes=45)
+    assert config.warm_start
+    url, dispatcher = _drive(tmp_path, config)
+    made = _arrays(url)
+    engine = make_engine(url)
+    with session_scope(engine) as session:
+        store_episode_arrays(session.connection(), list(made))  # rebuilt from the rows
+    assert _arrays(url) == made
+    with session_scope(engine) as session:
+        reports = session.scalars(select(Job).where(Job.kind == JobKind.REPORT)).all()
+        assert max(len(j.spec["eval_seeds"]) for j in reports) == jobs_module.REPORT_CHUNK
+        assert len({j.model_id for j in reports}) < len(reports)
+        # Each description is the one made from its episodes read back.
+        run = session.scalars(select(Run)).one()
+        space = FeatureStore.of_run(run, config).space
+        models = session.scalars(select(Model).where(Model.features.is_not(None))).all()
+        assert len(models) > config.iterations * config.candidates
+        for model in models:
+            table = episodes_of(session, [model.id], config.env_id)
+            assert model.features == space.as_dict(space.normalised(table).mean(axis=0))
+            assert model.return_mean == float(table.returns.mean())
+        made_by = {m.job_id: m.artifact_path for m in session.scalars(select(Model))}
+    # A parent is read for the first of the jobs submitted one after another from it, only.
+    parents = [made_by[s.parent_key] for s in dispatcher.submissions if s.parent_key is not None]
+    assert reads == [p for i, p in enumerate(parents) if i == 0 or parents[i - 1] != p]
+    assert len(reads) < len(parents) / 2
