@@ -368,6 +368,7 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
             values = [((r.get(where) if where else r["result"]) or {}).get(key) for _, r in members]
             xs = [s + (j - len(arms) / 2) * 0.8 / len(arms) for s, _ in members]
             ax.bar(xs, [v or 0 for v in values], width=0.8 / len(arms), color=colour, label=label)
+        ax.set_xticks(sorted({_seed(n) for n in runs if n.split("/")[0] in arms}))
         ax.set_xlabel("run seed")
         ax.set_title(title)
         ax.grid(alpha=0.3, axis="y")

@@ -62,5 +62,9 @@ def test_each_result_recomputed_from_the_episodes_is_the_stored_one(numbers: dic
 
 def test_the_figures_are_drawn(numbers: dict, tmp_path: Path) -> None:
     written = _figures().plot_all(numbers, tmp_path)
-    assert [p.name for p in written] == ["results_curves.png", "results_per_seed.png"]
+    assert [p.name for p in written] == [
+        "results_curves.png",
+        "results_per_seed.png",
+        "results_variance.png",
+    ]
     assert all(p.stat().st_size > 10_000 for p in written)
