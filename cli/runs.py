@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import shlex
 import signal
 import sys
 from collections.abc import Sequence
@@ -68,7 +69,12 @@ def _drive(
         dispatcher = RayDispatcher(workers=workers, address=address)
     # `docker stop` and batch schedulers send SIGTERM: stop as cleanly as on Ctrl-C.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    again = f"minsub-orch resume {run_id}" + (f" --db {db}" if db else "")
+    # What the user gave, so that the resume finds the same database and artifacts.
+    again = shlex.join(
+        ["minsub-orch", "resume", str(run_id)]
+        + (["--db", db] if db else [])
+        + (["--storage", str(storage)] if storage else [])
+    )
     try:
         with (
             RichReporter(iterations=int(run.config["iterations"])) as bars,

@@ -172,7 +172,8 @@ def test_a_postgres_restart_inside_a_transaction_stops_the_run_and_resume_ends_i
     tmp_path: Path,
 ) -> None:
     url = postgres.database("inside")
-    common = args(url, ray_cluster, tmp_path / "runs")
+    storage = tmp_path / "runs"
+    common = args(url, ray_cluster, storage)
     # Frozen inside the update's transaction, its connection in hand: the server restarts, and
     # the connection is gone when the update goes on.
     run = Stopped(["launch", "--config", str(config_file), *common], "before_update:1", tmp_path)
@@ -180,7 +181,7 @@ def test_a_postgres_restart_inside_a_transaction_stops_the_run_and_resume_ends_i
     postgres.start()
     run.go_on()
     assert run.exit_code() == STORAGE_FAILED, run.output()
-    assert f"continue with `minsub-orch resume 1 --db {url}`" in run.output()
+    assert f"continue with `minsub-orch resume 1 --db {url} --storage {storage}`" in run.output()
     before = job_snapshot(url)
     resumed = minsub(["resume", "1", *common])
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
@@ -196,7 +197,7 @@ def stopped_by_a_failed_write(
     failed = minsub(command, env={"MINSUB_FAILPOINT": failpoint})
     assert failed.returncode == STORAGE_FAILED, failed.stdout + failed.stderr
     [line] = [x for x in failed.stderr.splitlines() if x.startswith("error: run 1 stopped: ")]
-    assert line.endswith(f"continue with `minsub-orch resume 1 --db {url}`")
+    assert line.endswith(f"continue with `minsub-orch resume 1 --db {url} --storage {storage}`")
     assert integrity(url) == "ok"
     assert not [p.name for p in storage.rglob("*") if ".tmp" in p.name]
     jobs = job_snapshot(url)
