@@ -179,6 +179,7 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
                 )
             out["runs"][name] = entry
         out["arms"] = _arms(out["runs"])
+        out["minsub_vs_ppo"] = _matched(out["runs"])
         out["experts_vs_novices"] = _cross(session, runs)
         out["variance"] = _variance(session, runs, out["runs"])
         out["cpu_hours"] = _cpu_hours(session, [s.run.id for s in runs.values()])
@@ -207,6 +208,25 @@ def _arms(runs: dict[str, Any]) -> dict[str, Any]:
             "env_steps_to_report_gamma_1": first_one,
         }
     return arms
+
+
+def _matched(runs: dict[str, Any]) -> dict[str, Any]:
+    """Question 1 on the run seeds both arms have done: each arm's IQM of the result's report
+    return over those seeds (the arms' own IQMs in `arms` may cover different seeds)."""
+    returns = {
+        arm: {
+            _seed(n): r["result"]["report_return_mean"]
+            for n, r in runs.items()
+            if n.startswith(f"{arm}/seed=") and r["result"]
+        }
+        for arm in ("minsub", "ppo")
+    }
+    seeds = sorted(set(returns["minsub"]) & set(returns["ppo"]))
+    if not seeds:
+        return {"seeds": []}
+    return {"seeds": seeds} | {
+        arm: iqm_ci([values[s] for s in seeds]) for arm, values in returns.items()
+    }
 
 
 def _cross(session: Session, runs: dict[str, StoredRun]) -> list[dict[str, Any]]:
