@@ -227,11 +227,14 @@ def steps() -> list[Step]:
         out.append(Step(f"ppo/seed={seed}", 1, _ppo(seed), (f"minsub/seed={seed}",)))
         if seed < len(experts):
             out.append(experts[seed])
+    # The one-worker controls first: with two slots they run in pairs, and no slot waits idle
+    # behind a two-worker step until they are all done.
     for seed in range(3):
-        out.append(Step(f"frozen/seed={seed}", 2, _minsub(seed, minsub={"eta0": 0.0})))
         out.append(
             Step(f"final-weights/seed={seed}", 1, _final_weights(seed), (f"minsub/seed={seed}",))
         )
+    for seed in range(3):
+        out.append(Step(f"frozen/seed={seed}", 2, _minsub(seed, minsub={"eta0": 0.0})))
     for seed in range(3):
         after = tuple(f"expert/{n}" for n in EXPERTS)
         out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
