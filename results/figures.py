@@ -201,6 +201,7 @@ def _arms(runs: dict[str, Any]) -> dict[str, Any]:
         }
         arms[arm] = {
             "seeds": sorted(members),
+            "curve": _arm_curve(members),
             "report_return": iqm_ci([r["report_return_mean"] for r in results.values()]),
             "report_gamma": {s: r["report_gamma"] for s, r in sorted(results.items())},
             "report_fall_rate": {s: r["report_fall_rate"] for s, r in sorted(results.items())},
@@ -208,6 +209,18 @@ def _arms(runs: dict[str, Any]) -> dict[str, Any]:
             "env_steps_to_report_gamma_1": first_one,
         }
     return arms
+
+
+def _arm_curve(members: dict[int, Any]) -> list[dict[str, Any]]:
+    """The arm's learning curve across seeds: at each environment-step count that its seeds'
+    iterations share (an arm's budgets do not depend on the seed), the IQM of their held-out
+    returns with its 95 % bootstrap interval, over the seeds that have that point."""
+    at: dict[int, list[float]] = {}
+    for run in members.values():
+        for point in run["curve"]:
+            if point["env_steps"] is not None:
+                at.setdefault(point["env_steps"], []).append(point["report_return"])
+    return [{"env_steps": steps} | iqm_ci(returns) for steps, returns in sorted(at.items())]
 
 
 def _matched(runs: dict[str, Any]) -> dict[str, Any]:
@@ -351,25 +364,42 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
     written = []
     runs = numbers["runs"]
 
-    # Learning curves: each chosen learner's held-out return over environment steps.
+    # Learning curves: per arm the IQM over seeds of each iteration's held-out return, its 95 %
+    # bootstrap band, and each seed's own curve faintly.
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for arm, (label, colour) in ARM_STYLE.items():
-        members = [r for n, r in sorted(runs.items()) if n.startswith(arm + "/")]
-        for i, run in enumerate(members):
+        for run in (r for n, r in sorted(runs.items()) if n.startswith(arm + "/")):
             points = [p for p in run["curve"] if p["env_steps"] is not None]
             ax.plot(
                 [p["env_steps"] / 1e6 for p in points],
                 [p["report_return"] for p in points],
                 color=colour,
-                alpha=0.8,
+                alpha=0.25,
+                linewidth=0.8,
+            )
+        band = numbers["arms"].get(arm, {}).get("curve", [])
+        if band:
+            xs = [p["env_steps"] / 1e6 for p in band]
+            seeds = max(p["n"] for p in band)
+            ax.plot(
+                xs,
+                [p["iqm"] for p in band],
+                color=colour,
                 marker=".",
-                label=label if i == 0 else None,
+                label=f"{label} ({seeds} seeds)",
+            )
+            ax.fill_between(
+                xs,
+                [p["ci95"][0] for p in band],
+                [p["ci95"][1] for p in band],
+                color=colour,
+                alpha=0.15,
             )
     _label(
         ax,
         "environment steps (millions; MinSub's include its novice pool's)",
         "held-out return of the iteration's learner",
-        "BipedalWalker-v3: each line one run seed (20 report episodes a point)",
+        "BipedalWalker-v3: IQM over run seeds, 95 % band, each seed faint (20 episodes a point)",
     )
     written.append(_save(fig, img / "results_curves.png"))
 
