@@ -32,6 +32,7 @@ from db.repository import get_run
 from db.states import RunState
 
 if TYPE_CHECKING:
+    from orchestrator.artifacts import ArtifactWriteError
     from orchestrator.tracking import TrackedRun
 
 STORAGE_FAILED = 75
@@ -95,19 +96,11 @@ def _drive(
     except KeyboardInterrupt:
         errors.print(f"\ninterrupted: finished trainings are stored; continue with\n  {again}")
         raise typer.Exit(130) from None
-    except exc.OperationalError as err:
-        reason = str(err.orig).strip().splitlines()[0]
+    except (exc.OperationalError, ArtifactWriteError) as err:
+        what, kept, when = _storage_failure(err)
         fail(
-            f"run {run_id} stopped: the database failed ({reason}); what it stored is kept: "
-            f"once it works again, continue with `{again}`",
-            code=STORAGE_FAILED,
-        )
-    except ArtifactWriteError as err:
-        full = err.errno in (errno.ENOSPC, errno.EDQUOT)  # EDQUOT: a quota's
-        fail(
-            f"run {run_id} stopped: {'the storage is full' if full else 'the storage failed'} "
-            f"({err.strerror}: {err.filename}); finished trainings are kept: once "
-            f"{'there is space' if full else 'it works'} again, continue with `{again}`",
+            f"run {run_id} stopped: {what}; {kept} kept: once {when} again, continue with "
+            f"`{again}`",
             code=STORAGE_FAILED,
         )
     with session_scope(engine) as session:
@@ -129,6 +122,20 @@ def _drive(
         console.print(result_text(status["result"]))
     console.print(
         f"run {run_id} {state}: {summary['iterations']} iteration(s), {best_text}, {last_text}"
+    )
+
+
+def _storage_failure(err: exc.OperationalError | ArtifactWriteError) -> tuple[str, str, str]:
+    """A failed write in words: what failed, what of the run is kept, and when to try again."""
+    if isinstance(err, exc.OperationalError):
+        reason = str(err.orig).strip().splitlines()[0]
+        return f"the database failed ({reason})", "what it stored is", "it works"
+    full = err.errno in (errno.ENOSPC, errno.EDQUOT)  # EDQUOT: a quota's
+    what = "the storage is full" if full else "the storage failed"
+    return (
+        f"{what} ({err.strerror}: {err.filename})",
+        "finished trainings are",
+        "there is space" if full else "it works",
     )
 
 
@@ -166,7 +173,7 @@ def launch(
     """Create a run and drive it to the end, with progress bars; prints the run id first.
 
     When the output is not a terminal, the first line is the bare run id, for scripts."""
-    from orchestrator.artifacts import storage_root
+    from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.cluster import check_address
     from orchestrator.config import load_config, parse_sets
     from orchestrator.coordinator import create_run
@@ -180,7 +187,15 @@ def launch(
         if address:
             check_address(address)
         engine = open_writable(db)
-        run_id = create_run(engine, experiment, storage_root=storage_root(storage))
+        try:
+            run_id = create_run(engine, experiment, storage_root=storage_root(storage))
+        except (exc.OperationalError, ArtifactWriteError) as err:
+            # The run's row and its demonstrators' are one transaction: it rolled back.
+            what, _, when = _storage_failure(err)
+            fail(
+                f"launch stopped: {what}; no run was created: once {when} again, launch again",
+                code=STORAGE_FAILED,
+            )
     if not console.is_terminal:
         typer.echo(run_id)
     console.print(

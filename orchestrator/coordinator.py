@@ -83,6 +83,7 @@ def create_run(
             timesteps=[n.timesteps or config.pool.timesteps for n in novices],
             parent=None,
         )
+        failpoint("demonstrators")  # in the run's transaction, before their artifacts
         store_demonstrators(
             session,
             config,

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from cli.app import app
 from cli.console import console, errors
+from cli.runs import STORAGE_FAILED
 from db.engine import make_engine, make_readonly_engine, session_scope
 from db.models import Demonstrator, Episode, Job, Model
 from db.repository import Member
@@ -364,3 +365,23 @@ def test_a_config_that_names_a_bad_demonstrator_is_refused_by_load_config_too(
     pool = {"novices": [], "demonstrators": [{"name": "x", "kind": "actions", "path": "no.json"}]}
     with pytest.raises(ConfigError, match=r"pool\.demonstrators\[x\]: no such file 'no.json'"):
         tiny_config(pool=pool)
+
+
+def test_a_launch_whose_demonstrator_artifact_the_disk_refuses_exits_75_with_no_run(
+    inputs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    demo = {"name": "e", "kind": "sb3", "path": str(inputs["sb3"]),
+            "vecnormalize": str(inputs["vecnormalize"])}  # fmt: skip
+    config = tmp_path / "pool.toml"
+    config.write_text(tomli_w.dumps({"preset": "smoke", "pool": {"demonstrators": [demo]}}))
+    url, storage = f"sqlite:///{tmp_path / 'minsub.db'}", tmp_path / "runs"
+    monkeypatch.setenv("MINSUB_FAILPOINT", "demonstrators:1:ENOSPC")
+    code, out = invoke("launch", "--config", str(config), "--db", url, "--storage", str(storage))
+    assert code == STORAGE_FAILED, out
+    [line] = set(out.strip().splitlines())  # the runner's output holds stderr twice
+    assert line.startswith("error: launch stopped: the storage is full (No space left on device: ")
+    assert line.endswith("); no run was created: once there is space again, launch again")
+    with make_readonly_engine(url).connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM runs")).scalar_one() == 0
+        assert conn.execute(text("SELECT count(*) FROM demonstrators")).scalar_one() == 0
+    assert not [p for p in storage.rglob("*") if p.is_file()]  # nothing half-written
