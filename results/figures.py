@@ -179,7 +179,8 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
                 )
             out["runs"][name] = entry
         out["arms"] = _arms(out["runs"])
-        out["minsub_vs_ppo"] = _matched(out["runs"])
+        for other in ARMS[1:]:
+            out[f"minsub_vs_{other}"] = _matched(out["runs"], other)
         out["experts_vs_novices"] = _cross(session, runs)
         out["variance"] = _variance(session, runs, out["runs"])
         out["cpu_hours"] = _cpu_hours(session, [s.run.id for s in runs.values()])
@@ -223,18 +224,18 @@ def _arm_curve(members: dict[int, Any]) -> list[dict[str, Any]]:
     return [{"env_steps": steps} | iqm_ci(returns) for steps, returns in sorted(at.items())]
 
 
-def _matched(runs: dict[str, Any]) -> dict[str, Any]:
-    """Question 1 on the run seeds both arms have done: each arm's IQM of the result's report
-    return over those seeds (the arms' own IQMs in `arms` may cover different seeds)."""
+def _matched(runs: dict[str, Any], other: str) -> dict[str, Any]:
+    """MinSub against arm `other` on the run seeds both have done: each arm's IQM of the result's
+    report return over those seeds (the arms' own IQMs in `arms` may cover different seeds)."""
     returns = {
         arm: {
             _seed(n): r["result"]["report_return_mean"]
             for n, r in runs.items()
             if n.startswith(f"{arm}/seed=") and r["result"]
         }
-        for arm in ("minsub", "ppo")
+        for arm in ("minsub", other)
     }
-    seeds = sorted(set(returns["minsub"]) & set(returns["ppo"]))
+    seeds = sorted(set(returns["minsub"]) & set(returns[other]))
     if not seeds:
         return {"seeds": []}
     return {"seeds": seeds} | {
