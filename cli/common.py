@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,6 +17,12 @@ from orchestrator.tracking import TRACKER_NAMES
 
 BAD_INPUT = 2
 """The exit code of every error a user can cause (bad input, a missing run, a locked run)."""
+STORAGE_FAILED = 75
+"""The exit code when what a command stores in fails under it: the database (a server gone, disk
+full, locked past the busy timeout) or a file it writes (a full disk). What it stored is kept,
+and the same command (for a run: `resume`) goes on once it works (sysexits' EX_TEMPFAIL)."""
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+"""The errnos of a full disk and of a full quota."""
 
 # typer reads the variables and shows them in --help; `db.engine.resolve_url` and
 # `orchestrator.artifacts.storage_root` read the same ones for callers outside the CLI.
@@ -113,3 +120,17 @@ def user_errors() -> Iterator[None]:
         if isinstance(err, _user_error_types()):
             fail(str(err))
         raise
+
+
+@contextmanager
+def write_errors() -> Iterator[None]:
+    """Turn a file that a command cannot write (`ArtifactWriteError`) into one line, and exit
+    `STORAGE_FAILED` when the disk or a quota is full, else 2 (a folder it may not write is the
+    user's to fix). A run's drive has its own message, with the `resume` command."""
+    from orchestrator.artifacts import ArtifactWriteError
+
+    try:
+        yield
+    except ArtifactWriteError as err:
+        code = STORAGE_FAILED if err.errno in DISK_FULL else BAD_INPUT
+        fail(f"cannot write {err.filename}: {err.strerror}", code=code)

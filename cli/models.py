@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import DbOption, StorageOption, fail, user_errors
+from cli.common import DbOption, StorageOption, fail, user_errors, write_errors
 from cli.console import console, per_feature_table
 from db.open import open_existing, open_writable
 
@@ -36,7 +36,7 @@ def train(
     from orchestrator.standalone import train_and_store
     from workers.training import TrainSpec
 
-    with user_errors():
+    with user_errors(), write_errors():
         try:
             pairs = (p.split("=", 1) for p in weights.split(",") if p.strip())
             parsed = {k.strip(): float(v) for k, v in pairs}
@@ -112,7 +112,7 @@ def render(
     """A GIF or MP4 of a stored model's rollout."""
     from orchestrator.standalone import render_model
 
-    with user_errors():
+    with user_errors(), write_errors():
         engine = open_existing(db)
         try:
             frames = render_model(
@@ -148,7 +148,7 @@ def export(
     you trust."""
     from orchestrator.standalone import export_stored_model
 
-    with user_errors():
+    with user_errors(), write_errors():
         engine = open_existing(db)
         try:
             done = export_stored_model(engine, model_id, output, layout)

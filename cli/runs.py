@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import shlex
 import signal
 import sys
@@ -16,6 +15,8 @@ import typer
 from sqlalchemy import Engine, exc
 
 from cli.common import (
+    DISK_FULL,
+    STORAGE_FAILED,
     AddressOption,
     DbOption,
     StorageOption,
@@ -34,11 +35,6 @@ from db.states import RunState
 if TYPE_CHECKING:
     from orchestrator.artifacts import ArtifactWriteError
     from orchestrator.tracking import TrackedRun
-
-STORAGE_FAILED = 75
-"""The exit code when what a run stores in fails under it: the database (a server gone, disk
-full, locked past the busy timeout) or the artifact folder (a full disk). What it stored is
-kept, and `resume` continues once it works (sysexits' EX_TEMPFAIL)."""
 
 
 def _drive(
@@ -130,7 +126,7 @@ def _storage_failure(err: exc.OperationalError | ArtifactWriteError) -> tuple[st
     if isinstance(err, exc.OperationalError):
         reason = str(err.orig).strip().splitlines()[0]
         return f"the database failed ({reason})", "what it stored is", "it works"
-    full = err.errno in (errno.ENOSPC, errno.EDQUOT)  # EDQUOT: a quota's
+    full = err.errno in DISK_FULL
     what = "the storage is full" if full else "the storage failed"
     return (
         f"{what} ({err.strerror}: {err.filename})",

@@ -7,6 +7,8 @@ as a resumed coordinator may, is harmless.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from orchestrator.failpoints import disk_full
@@ -26,28 +28,42 @@ def run_folder(root: Path, run_id: int) -> Path:
 
 
 class ArtifactWriteError(OSError):
-    """An artifact could not be written (a full disk, a read-only or vanished mount): `errno`
-    and `strerror` are the cause's, `filename` the artifact's path; nothing of it is left."""
+    """A file could not be written (a full disk, a quota, a read-only or vanished mount, a
+    missing folder): a model artifact, or a command's output; `errno` and `strerror` are the
+    cause's, `filename` the file's path; nothing of it is left."""
+
+
+@contextmanager
+def written(path: Path) -> Iterator[Path]:
+    """Write `path` whole or not at all: the body writes the temporary file it is given (same
+    folder and suffix), which is renamed into place at the end and removed when anything fails,
+    an `OSError` raised as `ArtifactWriteError`. The `ENOSPC` failpoint fails it at the end.
+
+    >>> import tempfile
+    >>> with written(Path(tempfile.mkdtemp()) / "a.txt") as tmp:
+    ...     _ = tmp.write_text("whole")
+    """
+    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        yield tmp
+        disk_full()
+        os.replace(tmp, path)
+    except OSError as err:
+        # A write's error names no file (only an open's does): say which file it was.
+        raise ArtifactWriteError(err.errno, err.strerror or str(err), str(path)) from err
+    finally:
+        if tmp.exists():  # gone once renamed, never made when its folder could not be
+            tmp.unlink()
 
 
 def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
-    """Write `data` as `folder/models/<digest>.zip`, whole or not at all: through a temporary
-    file renamed into place, which is removed when anything fails (`ArtifactWriteError`)."""
+    """Write `data` as `folder/models/<digest>.zip`, whole or not at all (`written`)."""
     path = folder / "models" / f"{digest}.zip"
     if path.exists():
         return path.resolve()
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tmp.open("wb") as file:
-            file.write(data)
-            disk_full()
-        os.replace(tmp, path)
-    except OSError as err:
-        # A write's error names no file (only an open's does): say which artifact it was.
-        raise ArtifactWriteError(err.errno, err.strerror or str(err), str(path)) from err
-    finally:
-        tmp.unlink(missing_ok=True)  # gone already once renamed
+    with written(path) as tmp:
+        tmp.write_bytes(data)
     return path.resolve()
 
 

@@ -14,7 +14,13 @@ from db import repository as repo
 from db.engine import session_scope
 from db.models import Model
 from db.states import ModelOrigin
-from orchestrator.artifacts import read_artifact, storage_root, write_artifact
+from orchestrator.artifacts import (
+    ArtifactWriteError,
+    read_artifact,
+    storage_root,
+    write_artifact,
+    written,
+)
 from orchestrator.demonstrators import NO_POLICY
 from orchestrator.jobs import episode_rows
 from orchestrator.seeding import eval_seeds
@@ -94,15 +100,22 @@ def render_model(
     chosen = video_format(output, fmt)  # before any work: a bad format is a ValueError
     data, own_env = stored_artifact(engine, model_id)
     frames = render_frames(data, env_id or own_env, seed, max_steps=max_steps)
-    write_video(frames, output, fmt=chosen)
+    with written(output) as tmp:
+        write_video(frames, tmp, fmt=chosen)
     return len(frames)
 
 
 def export_stored_model(engine: Engine, model_id: int, output: Path, fmt: str) -> Exported:
     """Export a stored model in layout `fmt` ("zoo" or "sb3", `workers.export`) under `output`.
 
-    Raises `ValueError` for an unknown `fmt`, `LookupError` when the model does not exist.
+    Raises `ValueError` for an unknown `fmt`, `LookupError` when the model does not exist,
+    `ArtifactWriteError` when a file cannot be written (those written before it stay).
     """
     check_format(fmt)  # before reading anything
     data, _ = stored_artifact(engine, model_id)
-    return export_model(data, output, fmt)
+    try:
+        return export_model(data, output, fmt)
+    except OSError as err:
+        raise ArtifactWriteError(
+            err.errno, err.strerror or str(err), err.filename or str(output)
+        ) from err

@@ -22,9 +22,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from typer.testing import CliRunner
 
 from cli.app import app
+from cli.common import STORAGE_FAILED
 from cli.console import console, errors
 from db.engine import make_engine
 from db.open import open_writable
+from orchestrator.failpoints import failpoint
 from orchestrator.standalone import stored_artifact, train_and_store
 from workers.envs import make
 from workers.export import zoo_env_name
@@ -302,3 +304,28 @@ def test_render_refuses_other_spaces_and_unknown_formats(
         assert result.exit_code == 2, (args, result.output)
         assert expected in result.stderr and result.stderr.count("error:") == 1, args
     assert list(tmp_path.iterdir()) == []
+
+
+def test_render_and_export_that_cannot_write_exit_with_one_line_and_leave_nothing(
+    stored: dict[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    model_id, url = str(stored["normalised"]), stored["url"]
+    # A full disk under the video: exit 75 (EX_TEMPFAIL: run it again once there is space).
+    monkeypatch.setenv("MINSUB_FAILPOINT", "render_output:1:ENOSPC")
+    failpoint("render_output")  # arms the next file write
+    gif = tmp_path / "w.gif"
+    result = runner.invoke(
+        app, ["render", model_id, "-o", str(gif), "--max-steps", "5", "--db", url]
+    )
+    assert result.exit_code == STORAGE_FAILED, result.output
+    assert result.stderr.strip() == f"error: cannot write {gif}: No space left on device"
+    assert list(tmp_path.iterdir()) == []  # not even the temporary file
+    # An output under a file, which no folder can be made at: the user's to fix, exit 2.
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    for command, out in (("render", blocker / "w.gif"), ("export", blocker / "out")):
+        result = runner.invoke(app, [command, model_id, "-o", str(out), "--db", url])
+        assert result.exit_code == 2, (command, result.output)
+        [line] = result.stderr.strip().splitlines()
+        assert line.startswith(f"error: cannot write {blocker}"), line
+    assert list(tmp_path.iterdir()) == [blocker]

@@ -18,8 +18,8 @@ from stable_baselines3 import PPO
 from typer.testing import CliRunner
 
 from cli.app import app
+from cli.common import STORAGE_FAILED
 from cli.console import console, errors
-from cli.runs import STORAGE_FAILED
 from db.engine import make_engine, make_readonly_engine, session_scope
 from db.models import Demonstrator, Episode, Job, Model
 from db.repository import Member

@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 from sqlalchemy import select
 
-from cli.runs import STORAGE_FAILED
+from cli.common import STORAGE_FAILED
 from db.engine import make_engine, session_scope
 from db.models import Iteration, Job, Model
 from orchestrator.artifacts import ArtifactWriteError, read_artifact, write_artifact
