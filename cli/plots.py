@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from sqlalchemy.orm import Session
 
+from orchestrator.artifacts import written
 from orchestrator.reports import candidate_features, pool_at, run_status, updated_iterations
 
 REFERENCE_LABEL = "reference pool R"
@@ -28,10 +29,12 @@ PARETO_COLUMNS = 3
 
 
 def save_figure(fig: Figure, path: Path) -> None:
-    """Write `fig` to `path` (a PNG for a `.png` suffix) and free it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    """Write `fig` to `path` (a PNG for a `.png` suffix), whole or not at all, and free it."""
+    try:
+        with written(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def stored_run_figure(session: Session, run_id: int) -> Figure:

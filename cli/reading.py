@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 from sqlalchemy import exc, text
 
-from cli.common import DbOption, fail, user_errors
+from cli.common import DbOption, fail, user_errors, write_errors
 from cli.console import console, fmt
 from cli.output import FormatOption, OutputFormat, json_text, print_rows, print_table
 from db.engine import make_readonly_engine, session_scope
@@ -207,5 +207,6 @@ def plot(
                     figure = stored_run_figure(session, run_id)
             except ValueError as err:
                 fail(str(err))
-    save_figure(figure, output)
+    with write_errors():
+        save_figure(figure, output)
     console.print(f"wrote {output}")

@@ -114,6 +114,11 @@ def test_plot_writes_a_png(finished_run: str, tmp_path: Path) -> None:
     code, out = invoke("plot", "1", "-o", str(out_file), "--db", finished_run)
     assert code == 0, out
     assert out_file.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Under a file, where no folder can be made: one line, exit 2, nothing written.
+    code, out = invoke("plot", "1", "-o", str(out_file / "run.png"), "--db", finished_run)
+    assert code == 2, out
+    assert f"error: cannot write {out_file / 'run.png'}: " in out and "Traceback" not in out
+    assert [p.name for p in tmp_path.iterdir()] == ["run.png"]
 
 
 def test_config_show_round_trips_through_validate(tmp_path: Path) -> None:
