@@ -213,15 +213,20 @@ def _arms(runs: dict[str, Any]) -> dict[str, Any]:
 
 
 def _arm_curve(members: dict[int, Any]) -> list[dict[str, Any]]:
-    """The arm's learning curve across seeds: at each environment-step count that its seeds'
-    iterations share (an arm's budgets do not depend on the seed), the IQM of their held-out
-    returns with its 95 % bootstrap interval, over the seeds that have that point."""
+    """The arm's learning curve across seeds: at each environment-step count that two or more of
+    its seeds' iterations share, the IQM of their held-out returns with its 95 % bootstrap
+    interval (`n`: the seeds there). A seed whose checkpoints fall elsewhere (a plain-PPO chain
+    on the budget of a MinSub run that stopped early) has its own curve only."""
     at: dict[int, list[float]] = {}
     for run in members.values():
         for point in run["curve"]:
             if point["env_steps"] is not None:
                 at.setdefault(point["env_steps"], []).append(point["report_return"])
-    return [{"env_steps": steps} | iqm_ci(returns) for steps, returns in sorted(at.items())]
+    return [
+        {"env_steps": steps} | iqm_ci(returns)
+        for steps, returns in sorted(at.items())
+        if len(returns) >= 2
+    ]
 
 
 def _matched(runs: dict[str, Any], other: str) -> dict[str, Any]:
