@@ -412,8 +412,8 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
     # Per seed: the result's held-out gamma and return, and its Hardcore return, per arm.
     panels = (
         ("report_gamma", "held-out gamma of the result", None),
-        ("report_return_mean", "held-out return of the result", None),
-        ("report_return_mean", f"return on {HARDCORE} (zero-shot)", "hardcore"),
+        ("report_return_mean", "held-out return of the result (95 % CI)", None),
+        ("report_return_mean", "Hardcore-v3 return, zero-shot (95 % CI)", "hardcore"),
     )
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     arms = [a for a in ARM_STYLE if any(n.startswith(a + "/") for n in runs)]
@@ -421,9 +421,17 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         for j, arm in enumerate(arms):
             label, colour = ARM_STYLE[arm]
             members = sorted((_seed(n), r) for n, r in runs.items() if n.startswith(arm + "/"))
-            values = [((r.get(where) if where else r["result"]) or {}).get(key) for _, r in members]
-            xs = [s + (j - len(arms) / 2) * 0.8 / len(arms) for s, _ in members]
-            ax.bar(xs, [v or 0 for v in values], width=0.8 / len(arms), color=colour, label=label)
+            shown = [(r.get(where) if where else r["result"]) or {} for _, r in members]
+            values = [x.get(key) or 0.0 for x in shown]
+            cis = [x.get("report_return_ci95") for x in shown]
+            yerr = None  # a return's 95 % interval, where every seed of the arm has one
+            if key == "report_return_mean" and None not in cis:
+                low, high = np.array(cis, dtype=float).T
+                yerr = np.array([values - low, high - values])
+            xs = [s + (j - (len(arms) - 1) / 2) * 0.8 / len(arms) for s, _ in members]
+            ax.bar(
+                xs, values, width=0.8 / len(arms), color=colour, label=label, yerr=yerr, capsize=2
+            )
         ax.set_xticks(sorted({_seed(n) for n in runs if n.split("/")[0] in arms}))
         ax.set_xlabel("run seed")
         ax.set_title(title)
