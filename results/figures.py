@@ -117,6 +117,16 @@ def curve(session: Session, stored: StoredRun) -> list[dict[str, Any]]:
     ]
 
 
+def final_weights(session: Session, run_id: int) -> dict[str, float] | None:
+    """The run's last update's `w_t+1` (control (b) trains under it), None before any update."""
+    return session.scalars(
+        select(Iteration.weights_next)
+        .where(Iteration.run_id == run_id, Iteration.weights_next.is_not(None))
+        .order_by(Iteration.index.desc())
+        .limit(1)
+    ).first()
+
+
 def result_against(
     session: Session, model_id: int, pool: StoredRun, *, env_id: str | None = None
 ) -> dict[str, Any] | None:
@@ -170,6 +180,8 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
                 "id": run.id,
                 "env_steps": max(learner_steps(session, stored).values(), default=pool),
                 "pool_env_steps": pool,
+                "w0": stored.config.minsub.initial_weights(run.features),
+                "final_weights": final_weights(session, run.id),
                 "result": run.result,
                 "curve": curve(session, stored),
             }
