@@ -26,6 +26,8 @@ zero-shot evaluation, 20 held-out report episodes per iteration and 100 for each
 - `expert/<name>`: three experts, PPO chains of 5 x 204,800 steps under different weights.
 - `experts/seed=N` (N = 0..2): the quick preset with the three experts as `sb3` demonstrators
   (exported with `minsub-orch export --format sb3`) and no novices.
+- `minsub-s4/seed=N` (N = 0..2): question 5's S = 4 against S = 2, the quick preset with four
+  candidates per iteration instead of two.
 
 Steps run in list order; a step starts when the runs it needs are done and enough of the
 `--slots` worker slots are free (one per training in flight), and no step jumps an earlier one
@@ -238,6 +240,8 @@ def steps() -> list[Step]:
     for seed in range(3):
         after = tuple(f"expert/{n}" for n in EXPERTS)
         out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
+    for seed in range(3):
+        out.append(Step(f"minsub-s4/seed={seed}", 2, _minsub(seed, candidates=4)))
     return out
 
 

@@ -35,7 +35,7 @@ from orchestrator.features import FeatureStore
 from orchestrator.recording import held_out_result
 
 HARDCORE = "BipedalWalkerHardcore-v3"
-ARMS = ("minsub", "ppo", "frozen", "final-weights", "experts")
+ARMS = ("minsub", "ppo", "frozen", "final-weights", "experts", "minsub-s4")
 EXPERTS = ("default", "fast", "frugal")
 
 
@@ -368,6 +368,7 @@ ARM_STYLE = {
     "frozen": ("MinSub, w frozen at w0", "tab:green"),
     "final-weights": ("PPO on MinSub's final w", "tab:red"),
     "experts": ("MinSub, expert pool", "tab:purple"),
+    "minsub-s4": ("MinSub, S = 4", "tab:brown"),
 }
 
 
