@@ -291,7 +291,8 @@ def _variance(
     `across_seeds`: per arm, the spread over run seeds of the result's held-out return (report
     episodes). `candidates`: per MinSub iteration, over run seeds, the selection returns of every
     single candidate against those of the chosen learner (selection episodes: the ones that chose
-    it, so the chosen one's level is biased upwards, its spread less so)."""
+    it, so the chosen one's level is biased upwards, its spread less so); `candidates_s4` the
+    same for the runs with S = 4 candidates per iteration."""
     across = {}
     for arm in ARMS:
         values = [
@@ -307,9 +308,25 @@ def _variance(
                 "min": float(x.min()),
                 "max": float(x.max()),
             }
+    candidates, points = _candidate_spread(session, runs, "minsub")
+    s4, s4_points = _candidate_spread(session, runs, "minsub-s4")
+    return {
+        "across_seeds": across,
+        "candidates": candidates,
+        "points": points,
+        "candidates_s4": s4,
+        "points_s4": s4_points,
+    }
+
+
+def _candidate_spread(
+    session: Session, runs: dict[str, StoredRun], arm: str
+) -> tuple[dict[int, Any], dict[int, dict[str, list[float]]]]:
+    """Per iteration, over the arm's run seeds: the selection returns of every single candidate
+    and of the chosen learners, as statistics and as the points themselves."""
     per_iteration: dict[int, dict[str, list[float]]] = {}
     for name, stored in sorted(runs.items()):
-        if not name.startswith("minsub/seed="):
+        if not name.startswith(f"{arm}/seed="):
             continue
         rows = session.execute(
             select(Job.iteration, Model.id, Model.return_mean)
@@ -344,7 +361,7 @@ def _variance(
         }
         for t, entry in sorted(per_iteration.items())
     }
-    return {"across_seeds": across, "candidates": candidates, "points": per_iteration}
+    return candidates, per_iteration
 
 
 def _cpu_hours(session: Session, run_ids: list[int]) -> float:
@@ -453,23 +470,26 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
     written.append(_save(fig, img / "results_per_seed.png"))
 
     # Question 5: every MinSub candidate's selection return per iteration, and the chosen ones.
-    points = numbers["variance"]["points"]
-    if points:
+    variance = numbers["variance"]
+    if variance["points"]:
         fig, ax = plt.subplots(figsize=(7, 4))
-        for t, entry in sorted(points.items()):
-            for what, colour, offset in (
-                ("candidates", "tab:gray", -0.1),
-                ("chosen", "tab:blue", 0.1),
-            ):
-                ys = entry[what]
-                ax.scatter(
-                    [t + offset] * len(ys),
-                    ys,
-                    color=colour,
-                    s=14,
-                    alpha=0.7,
-                    label=what if t == min(points) else None,
-                )
+        for points, s_label, shift, colours in (
+            (variance["points"], "S = 2", -0.15, ("tab:gray", "tab:blue")),
+            (variance["points_s4"], "S = 4", 0.15, ("tab:olive", "tab:brown")),
+        ):
+            for t, entry in sorted(points.items()):
+                for what, colour, offset in zip(
+                    ("candidates", "chosen"), colours, (-0.05, 0.05), strict=True
+                ):
+                    ys = entry[what]
+                    ax.scatter(
+                        [int(t) + shift + offset] * len(ys),
+                        ys,
+                        color=colour,
+                        s=14,
+                        alpha=0.7,
+                        label=f"{what}, {s_label}" if t == min(points) else None,
+                    )
         _label(
             ax,
             "iteration",
