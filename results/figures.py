@@ -28,7 +28,7 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from db.models import Iteration, Job, Model, Run
-from db.states import JobKind, JobState, RunState
+from db.states import JobKind, JobState, ModelOrigin, RunState
 from minsub_core import interquartile_mean
 from orchestrator.config import ExperimentConfig
 from orchestrator.features import FeatureStore
@@ -60,12 +60,15 @@ def done_runs(session: Session) -> dict[str, StoredRun]:
 
 def env_steps(session: Session, run_id: int) -> tuple[int, dict[int, int]]:
     """The pool's environment steps and, per iteration, the steps up to its end (pool included):
-    every training of the run, whether it trained here or was reused."""
+    every training of the run, whether it trained here or was reused. An imported demonstrator
+    (`sb3`) was trained elsewhere, on steps the run does not know (its zip's `num_timesteps`
+    counts only the last `learn` call): it adds none."""
     rows = session.execute(
         select(Job.kind, Job.iteration, func.sum(Model.timesteps))
         .join(Model, Model.id == Job.model_id)
         .where(Job.run_id == run_id, Job.state == JobState.DONE)
         .where(Job.kind.in_([JobKind.POOL, JobKind.CANDIDATE]))
+        .where(Model.origin.in_([ModelOrigin.POOL, ModelOrigin.CANDIDATE]))
         .group_by(Job.kind, Job.iteration)
     ).all()
     pool = sum(int(n) for kind, _, n in rows if kind == JobKind.POOL)
