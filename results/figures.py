@@ -185,6 +185,7 @@ def campaign_numbers(engine: Engine) -> dict[str, Any]:
                 "pool_env_steps": pool,
                 "w0": stored.config.minsub.initial_weights(run.features),
                 "final_weights": final_weights(session, run.id),
+                "cpu_hours": _cpu_hours(session, [run.id]),
                 "result": run.result,
                 "curve": curve(session, stored),
             }
