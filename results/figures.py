@@ -437,7 +437,7 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
             )
     _label(
         ax,
-        "environment steps (millions; MinSub's include its novice pool's)",
+        "environment steps (millions; with the novices' 0.61 M, without the experts' 3.07 M)",
         "held-out return of the iteration's learner",
         "BipedalWalker-v3: IQM over run seeds, 95 % band, each seed faint (20 episodes a point)",
     )
@@ -449,7 +449,7 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         ("report_return_mean", "held-out return of the result (95 % CI)", None),
         ("report_return_mean", "Hardcore-v3 return, zero-shot (95 % CI)", "hardcore"),
     )
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.4), layout="constrained")
     arms = [a for a in ARM_STYLE if any(n.startswith(a + "/") for n in runs)]
     for ax, (key, title, where) in zip(axes, panels, strict=True):
         for j, arm in enumerate(arms):
@@ -470,7 +470,8 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         ax.set_xlabel("run seed")
         ax.set_title(title)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].legend(fontsize=8)
+    # Below the panels: six arms' entries would hide the bars.
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=len(arms))
     written.append(_save(fig, img / "results_per_seed.png"))
 
     # Question 5: every MinSub candidate's selection return per iteration, and the chosen ones.
@@ -513,7 +514,8 @@ def _label(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    fig.tight_layout()
+    if not fig.get_constrained_layout():
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     import matplotlib.pyplot as plt
 
