@@ -32,6 +32,12 @@ class ArtifactWriteError(OSError):
     missing folder): a model artifact, or a command's output; `errno` and `strerror` are the
     cause's, `filename` the file's path; nothing of it is left."""
 
+    @classmethod
+    def of(cls, err: OSError, path: str | Path) -> ArtifactWriteError:
+        """`err` as the failure to write `path`, named by the caller: a write's error names no
+        file (only an open's does), and an open's may name a temporary one."""
+        return cls(err.errno, err.strerror or str(err), str(path))
+
 
 @contextmanager
 def written(path: Path) -> Iterator[Path]:
@@ -50,8 +56,7 @@ def written(path: Path) -> Iterator[Path]:
         disk_full()
         os.replace(tmp, path)
     except OSError as err:
-        # A write's error names no file (only an open's does): say which file it was.
-        raise ArtifactWriteError(err.errno, err.strerror or str(err), str(path)) from err
+        raise ArtifactWriteError.of(err, path) from err
     finally:
         if tmp.exists():  # gone once renamed, never made when its folder could not be
             tmp.unlink()

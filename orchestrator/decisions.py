@@ -223,9 +223,7 @@ class SupportSet:
     hinges: list[float]
 
 
-def plan_update(
-    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams
-) -> UpdatePlan:
+def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams) -> UpdatePlan:
     """Section 5, steps 3 to 6, augmentation (section 6), best-so-far and the stop rule."""
     t, names = inputs.t, inputs.features
     mode = config.demonstrations
@@ -267,9 +265,7 @@ def plan_update(
     returns = np.array([c.return_mean for c in inputs.candidates])
     changes: tuple[PoolChange, ...] = ()
     if config.augmentation:
-        changes = augmentation(
-            inputs, config, learner_id=chosen.model_id, w_next=update.w_next
-        )
+        changes = augmentation(inputs, config, learner_id=chosen.model_id, w_next=update.w_next)
     best = inputs.incumbent
     incumbent = None if best is None else (best.gamma, best.J, best.iteration)
     gamma = chosen_dominance.gamma

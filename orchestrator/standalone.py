@@ -116,6 +116,4 @@ def export_stored_model(engine: Engine, model_id: int, output: Path, fmt: str) -
     try:
         return export_model(data, output, fmt)
     except OSError as err:
-        raise ArtifactWriteError(
-            err.errno, err.strerror or str(err), err.filename or str(output)
-        ) from err
+        raise ArtifactWriteError.of(err, err.filename or output) from err
