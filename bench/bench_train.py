@@ -25,6 +25,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+import workers  # noqa: E402, F401  (the numeric pin, before torch loads)
 
 ENV_ID = "BipedalWalker-v3"
 KINDS = {"plain": "plain SB3 script", "train": "`workers.training.train`"}

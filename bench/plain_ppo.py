@@ -17,6 +17,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+import workers  # noqa: F401  (the numeric pin, before stable-baselines3 loads torch)
+
+# isort: split
 from stable_baselines3.common.callbacks import CallbackList
 
 from orchestrator.config import build_config

@@ -9,7 +9,6 @@ import typer
 
 from cli.common import DbOption, user_errors
 from cli.console import console
-from db.open import upgrade_existing
 
 config_app = typer.Typer(help="Show or check a config.", no_args_is_help=True)
 db_app = typer.Typer(help="The database itself.", no_args_is_help=True)
@@ -53,6 +52,8 @@ def config_validate(
 def db_upgrade(db: DbOption = None) -> None:
     """Bring a database written by an older minsub-orch to this version's schema (additive
     Alembic migrations, one transaction; launch and resume do it on their own)."""
+    from db.open import upgrade_existing
+
     with user_errors():
         before, after = upgrade_existing(db)
     console.print(f"schema {before} -> {after}" if before != after else f"schema {after}: current")

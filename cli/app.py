@@ -68,6 +68,11 @@ app.add_typer(admin.db_app, name="db")
 
 def main() -> None:
     """The `minsub-orch` entry point."""
+    # Before any command loads torch: what launch, resume, train, render and export compute is
+    # the same on every x86-64 CPU (workers.numerics; a light import, no torch).
+    from workers.numerics import pin
+
+    pin()
     try:
         app()
     except BrokenPipeError:  # `minsub-orch sql ... | head`

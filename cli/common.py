@@ -11,8 +11,8 @@ from typing import Annotated, NoReturn
 import typer
 
 from cli.console import errors
-from db.engine import DB_ENV, DEFAULT_DB_URL
-from orchestrator.artifacts import DEFAULT_STORAGE, STORAGE_ENV
+from db.defaults import DB_ENV, DEFAULT_DB_URL
+from orchestrator.artifacts import DEFAULT_STORAGE, STORAGE_ENV, STORAGE_SUFFIX
 from orchestrator.tracking import TRACKER_NAMES
 
 BAD_INPUT = 2
@@ -41,7 +41,9 @@ StorageOption = Annotated[
         "--storage",
         envvar=STORAGE_ENV,
         show_envvar=True,
-        help=f"Artifact folder; default ./{DEFAULT_STORAGE}",
+        help=f"Artifact folder; default: the database's own, X{STORAGE_SUFFIX} beside a SQLite "
+        f"file X.db (./{DEFAULT_STORAGE} for ./minsub.db), ./HOST-PORT-DATABASE{STORAGE_SUFFIX} "
+        "for a server",
     ),
 ]
 WorkersOption = Annotated[
@@ -91,7 +93,7 @@ def _user_error_types() -> tuple[type[Exception], ...]:
     command that only reads must not load the config model (pydantic) for a `with`."""
     from db.export import ExportTargetExistsError
     from db.open import DatabaseMissingError, DatabaseUnavailableError
-    from db.repository import RunLockedError, RunNotFoundError
+    from db.repository import IterationNotFoundError, RunLockedError, RunNotFoundError
     from db.schema import SchemaError
     from orchestrator.cluster import ClusterUnreachableError
     from orchestrator.config import ConfigError
@@ -100,6 +102,7 @@ def _user_error_types() -> tuple[type[Exception], ...]:
         ConfigError,
         SchemaError,
         RunNotFoundError,
+        IterationNotFoundError,
         RunLockedError,
         ClusterUnreachableError,
         DatabaseMissingError,
@@ -133,4 +136,14 @@ def write_errors() -> Iterator[None]:
         yield
     except ArtifactWriteError as err:
         code = STORAGE_FAILED if err.errno in DISK_FULL else BAD_INPUT
-        fail(f"cannot write {err.filename}: {err.strerror}", code=code)
+        fail(f"cannot write {err.filename}: {_write_reason(err)}", code=code)
+
+
+def _write_reason(err: OSError) -> str:
+    """Why a file could not be written, in words: making its folder under a file says "File
+    exists" (or "Not a directory"), which names neither the file nor what to do."""
+    if err.errno in (errno.EEXIST, errno.ENOTDIR) and err.filename:
+        for parent in Path(err.filename).parents:
+            if parent.is_file():
+                return f"{parent} is a file, not a folder"
+    return err.strerror or str(err)

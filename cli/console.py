@@ -6,6 +6,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict
 from typing import Any
 
+from rich import box
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -20,7 +21,6 @@ from rich.table import Table
 
 from db.states import RunState
 from orchestrator.progress import IterationSummary
-from orchestrator.reports import report_text
 
 console = Console(log_path=False)
 errors = Console(stderr=True, log_path=False)
@@ -32,12 +32,23 @@ def fmt(value: Any) -> str:
     return str(value)
 
 
+def table_box(out: Console) -> box.Box:
+    """The lines of a rich table printed on `out`: rich's own on a terminal, ASCII in a file or
+    a pipe (`launch > run.txt`), where box-drawing characters are noise to grep and garbled in a
+    viewer that is not UTF-8."""
+    return box.HEAVY_HEAD if out.is_terminal else box.ASCII
+
+
 def per_feature_table(
-    title: str, rows: Mapping[str, Mapping[str, Any]], features: Iterable[str]
+    title: str,
+    rows: Mapping[str, Mapping[str, Any]],
+    features: Iterable[str],
+    *,
+    out: Console = console,
 ) -> Table:
-    """One row per quantity (w, alpha, ...), one column per feature."""
+    """One row per quantity (w, alpha, ...), one column per feature, to be printed on `out`."""
     names = list(features)
-    table = Table(title=title or None, title_justify="left")
+    table = Table(title=title or None, title_justify="left", box=table_box(out))
     table.add_column("")
     for name in names:
         table.add_column(name, justify="right")
@@ -65,9 +76,12 @@ class RichReporter:
 
     def __init__(self, *, iterations: int, out: Console | None = None) -> None:
         self.console = out or console
+        # In a file (`launch > run.txt`) the bars are drawn once, at the end: no bar of
+        # box-drawing characters there, the counts and times are what tells.
+        bar = [BarColumn()] if self.console.is_terminal else []
         self.progress = Progress(
             TextColumn("{task.description}"),
-            BarColumn(),
+            *bar,
             MofNCompleteColumn(),
             StepsPerSecond(),
             TimeElapsedColumn(),
@@ -123,9 +137,12 @@ class RichReporter:
             f"{summary.chosen_return:.1f} (on the selection episodes; the held-out report "
             "follows when its evaluation is done)"
         )
-        self.console.print(per_feature_table("", rows, summary.weights))
+        self.console.print(per_feature_table("", rows, summary.weights, out=self.console))
 
     def reported(self, summary: IterationSummary) -> None:
+        # Here, not at the top: every command imports this module, most need no ORM.
+        from orchestrator.reports import report_text
+
         self.console.log(report_text(summary.index, asdict(summary)))
 
     def finished(self, state: RunState, result: Mapping[str, Any] | None) -> None:

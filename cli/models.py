@@ -11,7 +11,6 @@ import typer
 
 from cli.common import DbOption, StorageOption, fail, user_errors, write_errors
 from cli.console import console, per_feature_table
-from db.open import open_existing, open_writable
 
 
 def train(
@@ -33,6 +32,8 @@ def train(
 ) -> None:
     """One training under given weights (the proposal's reward-function figures), stored as a
     model that `render` can show."""
+    from db.open import open_writable
+    from orchestrator.artifacts import storage_root
     from orchestrator.standalone import train_and_store
     from workers.training import TrainSpec
 
@@ -59,7 +60,11 @@ def train(
             fail(str(err))
         engine = open_writable(db)
         summary = train_and_store(
-            engine, spec, episodes=episodes, storage=storage, progress=_bar(timesteps)
+            engine,
+            spec,
+            episodes=episodes,
+            storage=storage_root(storage, db=db),
+            progress=_bar(timesteps),
         )
     console.print(
         per_feature_table(
@@ -110,6 +115,7 @@ def render(
     db: DbOption = None,
 ) -> None:
     """A GIF or MP4 of a stored model's rollout."""
+    from db.open import open_existing
     from orchestrator.standalone import render_model
 
     with user_errors(), write_errors():
@@ -146,6 +152,7 @@ def export(
     load `model.zip` with plain `PPO.load`, run the zoo layout with `python -m rl_zoo3.enjoy`.
     vecnormalize.pkl is a pickle, as SB3 saves it: loading it runs code, so load only exports
     you trust."""
+    from db.open import open_existing
     from orchestrator.standalone import export_stored_model
 
     with user_errors(), write_errors():

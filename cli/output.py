@@ -1,11 +1,11 @@
 """One way for every command to print rows or an object: `--format table | json | csv`.
 
 `table` is for people: a rich table on a terminal when it fits, else aligned plain text (one line
-per row, which a pipe, a file or `less -S` keeps readable). `json` and `csv` are for programs:
-values that are JSON in the database (weights, alphas, features, ...) arrive here as Python
-objects on every backend (`db.engine.make_readonly_engine` decodes SQLite's JSON columns, psycopg
-PostgreSQL's), are written as JSON values in `json` and as JSON text in a `csv` cell, so that
-both backends print the same.
+per row, which a pipe, a file or `less -S` keeps readable; piped, the data alone, no title).
+`json` and `csv` are for programs: values that are JSON in the database (weights, alphas,
+features, ...) arrive here as Python objects on every backend (`db.engine.make_readonly_engine`
+decodes SQLite's JSON columns, psycopg PostgreSQL's), are written as JSON values in `json` and as
+JSON text in a `csv` cell, so that both backends print the same.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from cli.console import console, fmt
+from cli.console import console, fmt, table_box
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -130,7 +130,7 @@ def rows_table(title: str, rows: Rows) -> Table:
     """A rich table of `rows` (one column per key of the first row)."""
     from rich.table import Table
 
-    table = Table(title=title, title_justify="left")
+    table = Table(title=title, title_justify="left", box=table_box(console))
     if not rows:
         table.add_column("(none)")
         return table
@@ -157,11 +157,16 @@ def print_rows(
     title: str = "",
     columns: Sequence[str] | None = None,
 ) -> None:
-    """Rows in the chosen format: `print_table`, a JSON array of objects, or CSV (its header
-    `columns` when given: a query's columns are known even when it returns no row)."""
+    """Rows in the chosen format: `print_table` on a terminal (plain text without its title
+    elsewhere), a JSON array of objects, or CSV (its header `columns` when given: a query's
+    columns are known even when it returns no row)."""
     if output == OutputFormat.JSON:
         typer.echo(json_text(list(rows)))
     elif output == OutputFormat.CSV:
         typer.echo(csv_text(rows, columns), nl=False)
-    else:
+    elif console.is_terminal:
         print_table(title, rows)
+    elif rows or columns:
+        # Piped or in a file: data alone, the header and one line per row, for `grep`, `awk`
+        # and `wc -l` (no title, no "(none)").
+        typer.echo(plain_text("", rows) if rows else COLUMN_GAP.join(columns or []))

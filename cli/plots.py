@@ -13,8 +13,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.backend_bases import FigureCanvasBase
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
+from matplotlib.ticker import MaxNLocator
 from sqlalchemy.orm import Session
 
 from orchestrator.artifacts import written
@@ -28,11 +30,27 @@ PARETO_COLUMNS = 3
 """Panels per row of `--pareto` (F = 3: one row; 4 features: two rows of three)."""
 
 
+def figure_format(path: Path) -> str:
+    """The image format `path`'s suffix names (`png` for `.png`); `ValueError` naming the
+    formats matplotlib writes when it names none of them."""
+    formats = FigureCanvasBase.get_supported_filetypes()
+    suffix = path.suffix.lower().removeprefix(".")
+    if suffix not in formats:
+        named = f"suffix {path.suffix!r}" if path.suffix else "no suffix"
+        raise ValueError(
+            f"{path} has {named}: the figure is written as one of "
+            + ", ".join(f".{ext}" for ext in sorted(formats))
+        )
+    return suffix
+
+
 def save_figure(fig: Figure, path: Path) -> None:
-    """Write `fig` to `path` (a PNG for a `.png` suffix), whole or not at all, and free it."""
+    """Write `fig` to `path` in the format of its suffix (`figure_format`), whole or not at
+    all, and free it."""
     try:
+        fmt = figure_format(path)  # from the path: the temporary file's suffix is not its own
         with written(path) as tmp:
-            fig.savefig(tmp, dpi=110)
+            fig.savefig(tmp, dpi=110, format=fmt)
     finally:
         plt.close(fig)
 
@@ -78,6 +96,7 @@ def run_figure(
         else:
             _per_iteration_panel(ax, panel, xs, done, candidates, reference or [])
         ax.set_xlabel("iteration")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # no iteration 0.5
         ax.grid(alpha=0.3)
     fig.suptitle(f"run {status['id']} ({status['env_id']})")
     fig.tight_layout()

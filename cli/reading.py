@@ -6,13 +6,13 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from sqlalchemy import exc, text
 
 from cli.common import DbOption, fail, user_errors, write_errors
 from cli.console import console, fmt
 from cli.output import FormatOption, OutputFormat, json_text, print_rows, print_table
-from db.engine import make_readonly_engine, session_scope
-from db.open import open_existing
+
+# SQLAlchemy and the models are imported by each command, not here: `cli.app` imports this
+# module for every command, `config show` and `--help` included.
 
 
 def status(
@@ -25,6 +25,8 @@ def status(
 
     `--format json` prints the whole object (the run and its iterations); `--format csv` one row
     per run, or one per iteration of the run."""
+    from db.engine import session_scope
+    from db.open import open_existing
     from orchestrator.reports import result_text, run_status, runs_overview
 
     if as_json:
@@ -46,9 +48,11 @@ def status(
     if output == OutputFormat.CSV:
         print_rows(data["iterations"], output)
         return
+    # A run whose pool still trains has no best model: say so, not "best model None".
+    best = "no best model" if data["best_model"] is None else f"best model {data['best_model']}"
     console.print(
         f"run [bold]{data['id']}[/] {data['name'] or ''}  state [bold]{data['state']}[/]  "
-        f"env {data['env_id']}  seed {data['seed']}  best model {data['best_model']}"
+        f"env {data['env_id']}  seed {data['seed']}  {best}"
     )
     if data["message"]:
         console.print(f"[red]{data['message']}[/]")
@@ -122,6 +126,8 @@ def pool(
     db: DbOption = None,
 ) -> None:
     """The working pool (demonstrations D) as it stood after iteration T."""
+    from db.engine import session_scope
+    from db.open import open_existing
     from db.repository import get_run
     from orchestrator.reports import pool_at
 
@@ -159,29 +165,46 @@ def sql(
 
     JSON columns (weights, alphas, features, ...) print as JSON values with `--format json` and
     as JSON text in a `--format csv` cell, the same on SQLite and PostgreSQL."""
+    from sqlalchemy import exc, text
+
+    from db.engine import make_readonly_engine
+    from db.open import open_existing
+
+    if not query.strip().strip(";").strip():
+        fail("nothing to run: the query is empty")
     with user_errors():
         open_existing(db)  # only to refuse a missing database or an unknown schema
         engine = make_readonly_engine(db, decode_json=True)
     try:
         with engine.connect() as conn:
             result = conn.execute(text(query))
+            if not result.returns_rows:  # a comment alone, BEGIN, a pragma that sets nothing
+                fail("nothing to show: the statement returns no rows (`sql` runs queries)")
             columns = list(result.keys())
             rows = [dict(zip(columns, row, strict=True)) for row in result]
-    except exc.OperationalError as err:
-        message = str(err.orig)
-        if "readonly" in message.replace(" ", "").lower() or "query_only" in message.lower():
-            fail(f"refused: `sql` is read-only ({message})")
-        fail(f"SQL error: {message}")
     except exc.SQLAlchemyError as err:
-        if "read-only" in str(err).lower():
-            fail(f"refused: `sql` is read-only ({getattr(err, 'orig', err)})")
-        fail(f"SQL error: {getattr(err, 'orig', err)}")
+        message = str(getattr(err, "orig", None) or err)
+        said = message.lower()
+        # SQLite's mode=ro and query_only, PostgreSQL's read-only transaction
+        if any(word in said.replace(" ", "") for word in ("readonly", "query_only", "read-only")):
+            fail(f"refused: `sql` is read-only ({message})")
+        if "not authorized" in said or "authorization denied" in said:  # db.engine's authorizer
+            fail(
+                "refused: `sql` is read-only: it opens no other database file (ATTACH, VACUUM) "
+                "and sets no pragma"
+            )
+        fail(f"SQL error: {message}")
     print_rows(rows, output, title=f"{len(rows)} row(s)", columns=columns)
 
 
 def plot(
     run_id: int,
-    output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o", "--output", help="Image file to write, in its suffix's format (.png, .svg...)."
+        ),
+    ],
     pareto: Annotated[
         bool,
         typer.Option(
@@ -194,9 +217,15 @@ def plot(
 ) -> None:
     """Features and return per iteration (seeds as bands, novices as dotted lines), the return
     on each extra evaluation env, and gamma; or with `--pareto` the learners against R."""
-    from cli.plots import pareto_figure, save_figure, stored_run_figure
+    from cli.plots import figure_format, pareto_figure, save_figure, stored_run_figure
+    from db.engine import session_scope
+    from db.open import open_existing
     from orchestrator.reports import pareto_points
 
+    try:
+        figure_format(output)  # before the run is read and drawn
+    except ValueError as err:
+        fail(str(err))
     with user_errors():
         engine = open_existing(db)
         with session_scope(engine) as session:

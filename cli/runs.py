@@ -5,14 +5,14 @@ from __future__ import annotations
 import shlex
 import signal
 import sys
-from collections.abc import Sequence
-from contextlib import nullcontext, redirect_stdout
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext, redirect_stdout
 from functools import partial
 from pathlib import Path
+from types import FrameType
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from sqlalchemy import Engine, exc
 
 from cli.common import (
     DISK_FULL,
@@ -27,14 +27,68 @@ from cli.common import (
 )
 from cli.console import console, errors, fmt
 from cli.output import FormatOption, OutputFormat, print_rows
-from db.engine import resolve_url, session_scope
-from db.open import open_existing, open_writable
-from db.repository import get_run
 from db.states import RunState
 
+# SQLAlchemy and the orchestrator are imported by each command, not here: `cli.app` imports
+# this module for every command, `config show` and `--help` included.
 if TYPE_CHECKING:
+    from sqlalchemy import Engine, exc
+
     from orchestrator.artifacts import ArtifactWriteError
     from orchestrator.tracking import TrackedRun
+
+
+def _resume_command(run_id: int, db: str | None, storage: Path | None) -> str:
+    """`minsub-orch resume N` with what the user gave, so that it finds the same database and
+    artifacts."""
+    return shlex.join(
+        ["minsub-orch", "resume", str(run_id)]
+        + (["--db", db] if db else [])
+        + (["--storage", str(storage)] if storage else [])
+    )
+
+
+@contextmanager
+def _resumable(run_id: int, db: str | None, storage: Path | None) -> Iterator[None]:
+    """Ctrl-C (or SIGTERM) anywhere in the body, from the moment run `run_id` exists: say how to
+    resume it and exit 130. What the coordinator had not started is left as it was (a `created`
+    run), which `resume` drives as any other."""
+    # `docker stop` and batch schedulers send SIGTERM: stop as cleanly as on Ctrl-C.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    except KeyboardInterrupt:
+        errors.print(
+            "\ninterrupted: finished trainings are stored; continue with\n  "
+            + _resume_command(run_id, db, storage)
+        )
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def _interrupts_held(what: str) -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM off during the body (Ray's start), then raise the
+    KeyboardInterrupt: Ray interrupted half-way through its start leaves processes and threads
+    half made, and the interpreter's exit crashed on them (a segfault, once). A second Ctrl-C
+    does not wait."""
+    held: list[int] = []
+
+    def hold(signum: int, _frame: FrameType | None) -> None:
+        if held:
+            raise KeyboardInterrupt
+        held.append(signum)
+        errors.print(f"interrupted: stopping once {what} (Ctrl-C again: at once)")
+
+    previous = {number: signal.signal(number, hold) for number in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+    if held:
+        raise KeyboardInterrupt
 
 
 def _drive(
@@ -48,30 +102,26 @@ def _drive(
     trackers: Sequence[str] = (),
 ) -> None:
     """Drive run `run_id` to its end with progress bars, and log it to the config's trackers and
-    `trackers`; then print its one-line summary; exit 1 if it failed, 130 on Ctrl-C or SIGTERM,
-    `STORAGE_FAILED` when the database or an artifact write fails (both after saying how to
-    resume)."""
+    `trackers`; then print its one-line summary; exit 1 if it failed, `STORAGE_FAILED` when the
+    database or an artifact write fails (after saying how to resume). The caller holds it in
+    `_resumable`, for Ctrl-C and SIGTERM."""
+    from sqlalchemy import exc
+
     from cli.console import RichReporter
+    from db.engine import session_scope
     from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
     from orchestrator.reports import result_text, run_status, run_summary
     from orchestrator.tracking import Tracked, TrackedRun, check_trackers, open_trackers
 
-    root = storage_root(storage)
+    root = storage_root(storage, db=db)
     run = TrackedRun.of(engine, run_id, root)
     names = run.trackers(trackers)
     with user_errors():
         check_trackers(names)
-        dispatcher = RayDispatcher(workers=workers, address=address)
-    # `docker stop` and batch schedulers send SIGTERM: stop as cleanly as on Ctrl-C.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    # What the user gave, so that the resume finds the same database and artifacts.
-    again = shlex.join(
-        ["minsub-orch", "resume", str(run_id)]
-        + (["--db", db] if db else [])
-        + (["--storage", str(storage)] if storage else [])
-    )
+        with _interrupts_held("Ray has started"):
+            dispatcher = RayDispatcher(workers=workers, address=address)
     try:
         with (
             RichReporter(iterations=int(run.config["iterations"])) as bars,
@@ -89,14 +139,11 @@ def _drive(
                 tensorboard="tensorboard" in names,
             )
             state = coordinator.drive()
-    except KeyboardInterrupt:
-        errors.print(f"\ninterrupted: finished trainings are stored; continue with\n  {again}")
-        raise typer.Exit(130) from None
     except (exc.OperationalError, ArtifactWriteError) as err:
         what, kept, when = _storage_failure(err)
         fail(
             f"run {run_id} stopped: {what}; {kept} kept: once {when} again, continue with "
-            f"`{again}`",
+            f"`{_resume_command(run_id, db, storage)}`",
             code=STORAGE_FAILED,
         )
     with session_scope(engine) as session:
@@ -123,6 +170,8 @@ def _drive(
 
 def _storage_failure(err: exc.OperationalError | ArtifactWriteError) -> tuple[str, str, str]:
     """A failed write in words: what failed, what of the run is kept, and when to try again."""
+    from sqlalchemy import exc
+
     if isinstance(err, exc.OperationalError):
         reason = str(err.orig).strip().splitlines()[0]
         return f"the database failed ({reason})", "what it stored is", "it works"
@@ -139,6 +188,8 @@ def _pictures(engine: Engine, run: TrackedRun) -> list[Path]:
     """What the MLflow tracker stores with a done run: the `plot` figure and a GIF of the best
     model's rollout (seed 0), written into the run's storage folder."""
     from cli.plots import save_figure, stored_run_figure
+    from db.engine import session_scope
+    from db.repository import get_run
     from orchestrator.standalone import render_model
 
     plot, gif = run.folder / "plot.png", run.folder / "best.gif"
@@ -169,6 +220,9 @@ def launch(
     """Create a run and drive it to the end, with progress bars; prints the run id first.
 
     When the output is not a terminal, the first line is the bare run id, for scripts."""
+    from sqlalchemy import exc
+
+    from db.open import open_writable
     from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.cluster import check_address
     from orchestrator.config import load_config, parse_sets
@@ -184,7 +238,7 @@ def launch(
             check_address(address)
         engine = open_writable(db)
         try:
-            run_id = create_run(engine, experiment, storage_root=storage_root(storage))
+            run_id = create_run(engine, experiment, storage_root=storage_root(storage, db=db))
         except (exc.OperationalError, ArtifactWriteError) as err:
             # The run's row and its demonstrators' are one transaction: it rolled back.
             what, _, when = _storage_failure(err)
@@ -192,12 +246,13 @@ def launch(
                 f"launch stopped: {what}; no run was created: once {when} again, launch again",
                 code=STORAGE_FAILED,
             )
-    if not console.is_terminal:
-        typer.echo(run_id)
-    console.print(
-        f"run id: [bold]{run_id}[/]  ({experiment.name or 'unnamed'}, {experiment.env_id})"
-    )
-    _drive(engine, run_id, workers=workers, address=address, storage=storage, db=db)
+    with _resumable(run_id, db, storage):
+        if not console.is_terminal:
+            typer.echo(run_id)
+        console.print(
+            f"run id: [bold]{run_id}[/]  ({experiment.name or 'unnamed'}, {experiment.env_id})"
+        )
+        _drive(engine, run_id, workers=workers, address=address, storage=storage, db=db)
 
 
 def resume(
@@ -211,6 +266,9 @@ def resume(
     """Continue an interrupted, crashed or failed run from the database (its trackers continue
     their own runs; `--tracker` adds one for this drive, which logs the iterations done before
     too)."""
+    from db.engine import session_scope
+    from db.open import open_existing
+    from db.repository import get_run
     from orchestrator.cluster import check_address
     from orchestrator.tracking import check_trackers
 
@@ -224,16 +282,17 @@ def resume(
     if state == RunState.DONE:
         console.print(f"run {run_id} is already done")
         return
-    console.print(f"resuming run [bold]{run_id}[/] (was {state})")
-    _drive(
-        engine,
-        run_id,
-        workers=workers,
-        address=address,
-        storage=storage,
-        db=db,
-        trackers=tracker or [],
-    )
+    with _resumable(run_id, db, storage):
+        console.print(f"resuming run [bold]{run_id}[/] (was {state})")
+        _drive(
+            engine,
+            run_id,
+            workers=workers,
+            address=address,
+            storage=storage,
+            db=db,
+            trackers=tracker or [],
+        )
 
 
 def sweep(
@@ -263,6 +322,8 @@ def sweep(
     Tune's own logger of the trials' results (TensorBoard, MLflow). The summary has one row per
     point; with `--format json` or `csv` it is all that goes to standard output (the progress
     goes to standard error)."""
+    from db.engine import resolve_url
+    from db.open import open_writable
     from orchestrator.artifacts import storage_root
     from orchestrator.cluster import check_address
     from orchestrator.sweep import change_text, changed_points, load_sweep, run_sweep
@@ -296,7 +357,11 @@ def sweep(
     # Tune prints its own tables: to stderr, when stdout is for the summary alone.
     with nullcontext() if for_people else redirect_stdout(sys.stderr):
         rows = run_sweep(
-            spec, points, db=resolve_url(db), storage=storage_root(storage), address=address
+            spec,
+            points,
+            db=resolve_url(db),
+            storage=storage_root(storage, db=db),
+            address=address,
         )
     print_rows(rows, output, title=f"sweep {spec.name}")
     # A trial that raised has "error: ..." as its state, one that never reported None.

@@ -23,9 +23,8 @@ from sqlalchemy import Engine, create_engine, event, exc
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
-DEFAULT_DB_URL = "sqlite:///minsub.db"
-DB_ENV = "MINSUB_DB"
-"""The environment variable that names the database when `--db` is not given."""
+from db.defaults import DB_ENV, DEFAULT_DB_URL
+
 BUSY_TIMEOUT_MS = 30_000
 RECONNECT_FOR = 30.0
 """Seconds a transaction waits for a database server it cannot reach (restarting, failing over)
@@ -59,17 +58,22 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
+def _sqlite_wal(dbapi_conn: sqlite3.Connection, _record: Any) -> None:
+    dbapi_conn.execute("PRAGMA journal_mode=WAL").close()
+
+
 def _sqlite_pragmas(dbapi_conn: sqlite3.Connection, _record: Any) -> None:
     cursor = dbapi_conn.cursor()
-    cursor.execute("PRAGMA journal_mode=WAL")
     cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute("PRAGMA synchronous=NORMAL")
     cursor.close()
 
 
-def make_engine(url: str | None = None) -> Engine:
-    """A read-write engine for `url` (see `resolve_url`)."""
+def make_engine(url: str | None = None, *, wal: bool = True) -> Engine:
+    """A read-write engine for `url` (see `resolve_url`). `wal=False` for a reader: the journal
+    mode is written into the SQLite file, which a reading command must leave as it is (a
+    committed results database, the single portable file of `db export`)."""
     resolved = resolve_url(url)
     if is_sqlite(resolved):
         database = make_url(resolved).database
@@ -81,6 +85,8 @@ def make_engine(url: str | None = None) -> Engine:
             json_serializer=_dumps,
             json_deserializer=orjson.loads,
         )
+        if wal:
+            event.listen(engine, "connect", _sqlite_wal)
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
     return create_engine(
@@ -105,10 +111,43 @@ def _json_column(raw: bytes) -> Any:
 sqlite3.register_converter("JSON", _json_column)
 
 
-def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -> Engine:
-    """An engine on which no statement can change the database.
+READ_PRAGMAS_WITH_ARGUMENT = frozenset(
+    {
+        "foreign_key_check",
+        "foreign_key_list",
+        "index_info",
+        "index_list",
+        "index_xinfo",
+        "integrity_check",
+        "quick_check",
+        "table_info",
+        "table_list",
+        "table_xinfo",
+    }
+)
+"""The pragmas whose argument names what to read (a table, an index): SQLite's authorizer sees
+`PRAGMA x = v` and `PRAGMA x(v)` alike, and every other pragma with an argument sets something."""
 
-    SQLite is opened with `mode=ro` and `PRAGMA query_only`; other backends get a read-only
+
+def _read_only_authorizer(
+    action: int, arg1: str | None, arg2: str | None, _db: str | None, _trigger: str | None
+) -> int:
+    """Deny what `mode=ro` and `query_only` let through: ATTACH (and VACUUM, VACUUM INTO, which
+    attach) opens, and creates, another file read-write; a pragma with a value changes the
+    connection (`query_only = OFF`). SQLite then fails the statement with "not authorized"."""
+    if action == sqlite3.SQLITE_ATTACH:
+        return sqlite3.SQLITE_DENY
+    setting = arg2 is not None and (arg1 or "").lower() not in READ_PRAGMAS_WITH_ARGUMENT
+    if action == sqlite3.SQLITE_PRAGMA and setting:
+        return sqlite3.SQLITE_DENY
+    return sqlite3.SQLITE_OK
+
+
+def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -> Engine:
+    """An engine on which no statement can change the database, or write any other file.
+
+    SQLite is opened with `mode=ro` and `PRAGMA query_only`, and an authorizer refuses ATTACH
+    and pragmas that set a value (`_read_only_authorizer`); other backends get a read-only
     transaction on every connection, and on PostgreSQL (psycopg) one statement per `execute`.
     With `decode_json` (for plain-SQL readers such as `sql`; the ORM decodes JSON itself and must
     not get it decoded twice), SQLite's columns of JSON type come back as Python objects, as the
@@ -120,7 +159,8 @@ def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -
         database = make_url(resolved).database or ""
         if not Path(database).exists():
             raise FileNotFoundError(f"database {database!r} does not exist")
-        uri = f"file:{Path(database).resolve()}?mode=ro"
+        # as_uri: percent-encoded, so that a `?` or `#` in the path is part of the file's name.
+        uri = f"{Path(database).resolve().as_uri()}?mode=ro"
 
         def connect() -> sqlite3.Connection:
             conn = sqlite3.connect(
@@ -131,6 +171,7 @@ def make_readonly_engine(url: str | None = None, *, decode_json: bool = False) -
             )
             conn.execute("PRAGMA query_only=ON")
             conn.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+            conn.set_authorizer(_read_only_authorizer)  # after the pragmas above, which it denies
             return conn
 
         return create_engine("sqlite://", creator=connect)

@@ -13,10 +13,8 @@ import socket
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import NDArray
 from sqlalchemy import (
     ColumnElement,
     Connection,
@@ -44,9 +42,19 @@ from db.models import (
 )
 from db.states import EpisodePurpose, JobKind, JobState, PoolEventKind
 
+# numpy is imported where the episode tables are made: `status` and `pool` read no episodes and
+# need not load it (about 0.1 s of their start).
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
 
 class RunNotFoundError(LookupError):
     pass
+
+
+class IterationNotFoundError(LookupError):
+    """A user asked for an iteration the run does not have (`pool --iteration`)."""
 
 
 class RunLockedError(RuntimeError):
@@ -207,6 +215,8 @@ class EpisodeTable:
 
     def cost_columns(self, names: Sequence[str]) -> NDArray[np.float64]:
         """The costs of the components `names`, `(E, len(names))`: NaN for one not stored."""
+        import numpy as np
+
         out = np.full((len(self), len(names)), np.nan)
         for k, name in enumerate(names):
             if name in self.components:
@@ -227,6 +237,8 @@ class EpisodeTable:
 
     def by_model(self) -> dict[int, EpisodeTable]:
         """One table per model (the rows of a model are contiguous)."""
+        import numpy as np
+
         ids, starts = np.unique(self.model_ids, return_index=True)
         ends = [*starts[1:], len(self)] if len(self) else []
         return {int(m): self.select(slice(a, b)) for m, a, b in zip(ids, starts, ends, strict=True)}
@@ -235,6 +247,8 @@ class EpisodeTable:
     def concatenate(parts: Sequence[EpisodeTable]) -> EpisodeTable:
         """The episodes of `parts` in turn; the components are all of theirs, in the order
         first met (NaN costs where a part has not one of them)."""
+        import numpy as np
+
         components = tuple(dict.fromkeys(c for part in parts for c in part.components))
 
         def joined(column: str, dtype: type[np.generic]) -> Any:
@@ -260,19 +274,21 @@ class EpisodeTable:
 def cost_matrix(costs: Sequence[Mapping[str, Any]]) -> tuple[tuple[str, ...], NDArray[np.float64]]:
     """Per-episode costs (the JSON objects of `episodes.costs`) as the components, in the order
     first met, and a matrix `(E, C)`: NaN where an episode has no such component, or a null."""
+    import numpy as np
+
     components = tuple(dict.fromkeys(name for row in costs for name in row))
     matrix = np.array([[row.get(c) for c in components] for row in costs], dtype=np.float64)
     return components, matrix.reshape(len(costs), len(components))
 
 
 # `episode_arrays`: the dtype of each array column (little-endian, whatever the host's order).
-_STORED: dict[str, np.dtype[Any]] = {
-    "seed_index": np.dtype("<i8"),
-    "lengths": np.dtype("<i8"),
-    "horizons": np.dtype("<i8"),
-    "failed": np.dtype("u1"),
-    "returns": np.dtype("<f8"),
-    "costs": np.dtype("<f8"),
+_STORED: dict[str, str] = {
+    "seed_index": "<i8",
+    "lengths": "<i8",
+    "horizons": "<i8",
+    "failed": "u1",
+    "returns": "<f8",
+    "costs": "<f8",
 }
 
 EpisodeKey = tuple[int, str, str]
@@ -329,6 +345,8 @@ def _array_row(key: tuple[Any, ...], episodes: list[Any]) -> dict[str, Any]:
     """The `episode_arrays` row of one key's episode rows (in seed-index order)."""
     model_id, env_id, purpose = key
     _, _, _, seed_index, lengths, horizons, outcomes, returns, costs = zip(*episodes, strict=True)
+    import numpy as np
+
     components, matrix = cost_matrix(costs)
     columns = {
         "seed_index": seed_index,
@@ -373,6 +391,8 @@ def episodes_of(
 
 def _table(row: Mapping[Any, Any]) -> EpisodeTable:
     """One `episode_arrays` row as a table."""
+    import numpy as np
+
     column = {name: np.frombuffer(row[name], dtype=dtype) for name, dtype in _STORED.items()}
     components = tuple(row["components"])
     return EpisodeTable(

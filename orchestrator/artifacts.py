@@ -14,13 +14,39 @@ from pathlib import Path
 from orchestrator.failpoints import disk_full
 
 DEFAULT_STORAGE = "minsub-runs"
+"""The artifact folder of the default database (`./minsub.db`), and of a caller that names none."""
+STORAGE_SUFFIX = "-runs"
 STORAGE_ENV = "MINSUB_STORAGE"
 """The environment variable that names the artifact folder when `--storage` is not given."""
 
 
-def storage_root(path: str | Path | None = None) -> Path:
-    """`--storage` if given, else `$MINSUB_STORAGE`, else `./minsub-runs`."""
-    return Path(path or os.environ.get(STORAGE_ENV) or DEFAULT_STORAGE)
+def storage_root(path: str | Path | None = None, *, db: str | None = None) -> Path:
+    """`--storage` if given, else `$MINSUB_STORAGE`, else the folder of the database `db` (a
+    `--db` value; None: `$MINSUB_DB` or the default): `default_storage`."""
+    if path or os.environ.get(STORAGE_ENV):
+        return Path(path or os.environ[STORAGE_ENV])
+    return default_storage(db)
+
+
+def default_storage(db: str | None) -> Path:
+    """The artifact folder of database `db` (as `--db` takes it): for a SQLite file `X.db`,
+    `X-runs` beside it (`./minsub-runs` for the default `./minsub.db`); for a server,
+    `./<host>-<port>-<database>-runs`. Run ids count per database: a folder shared by two would
+    mix their `run-1`s and their run.log files."""
+    # SQLAlchemy: only for the commands that open a database, not for `--help`.
+    from sqlalchemy.engine import make_url
+
+    from db.engine import resolve_url
+
+    url = make_url(resolve_url(db))
+    if url.get_backend_name() == "sqlite":
+        if not url.database or url.database == ":memory:":
+            return Path(DEFAULT_STORAGE)
+        file = Path(url.database)
+        return file.with_name(f"{file.stem}{STORAGE_SUFFIX}")
+    where = [str(part) for part in (url.host, url.port) if part]
+    name = "-".join([*where, url.database or url.get_backend_name()])
+    return Path(name.replace(os.sep, "_") + STORAGE_SUFFIX)
 
 
 def run_folder(root: Path, run_id: int) -> Path:

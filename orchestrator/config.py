@@ -356,13 +356,16 @@ def load_config(
             )
         preset = preset or based_on
     preset = preset or DEFAULT_PRESET
-    data = deep_merge(preset_dict(preset), from_file)
-    data = deep_merge(data, overrides or {})
+    shipped = preset_dict(preset)
+    data = deep_merge(deep_merge(shipped, from_file), overrides or {})
     try:
         config = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(_format_validation_error(exc)) from None
-    check_environment(config)
+    # What `check_hyperparams` checks is a function of LEARNER_KEYS alone, and a test checks every
+    # preset's: a config that keeps its preset's need not import SB3 and torch (2 s of the 3.5 s
+    # `config show` took).
+    check_environment(config, learner=any(data.get(k) != shipped.get(k) for k in LEARNER_KEYS))
     if config.pool.demonstrators:
         from orchestrator.demonstrators import check_demonstrators
 
@@ -380,8 +383,9 @@ def build_config(
     return load_config(preset=preset, file=file, overrides=overrides)[0]
 
 
-def check_environment(config: ExperimentConfig) -> None:
-    """The env has an adapter, and every feature and weight names one of its components."""
+def check_environment(config: ExperimentConfig, *, learner: bool = True) -> None:
+    """The env has an adapter, and every feature and weight names one of its components; with
+    `learner`, the learner accepts the hyperparameters too (`check_hyperparams`)."""
     from workers.envs import adapter_for, check_features
 
     try:
@@ -406,7 +410,12 @@ def check_environment(config: ExperimentConfig) -> None:
             )
     if config.minsub.w0 is not None and set(config.minsub.w0) != set(resolved_features(config)):
         raise ConfigError("invalid config: minsub.w0 must give a weight for every feature")
-    check_hyperparams(config)
+    if learner:
+        check_hyperparams(config)
+
+
+LEARNER_KEYS = ("algo", "env_id", "hyperparams")
+"""The config keys `check_hyperparams` reads."""
 
 
 def check_hyperparams(config: ExperimentConfig) -> None:

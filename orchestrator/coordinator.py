@@ -48,6 +48,7 @@ from orchestrator.recording import (
     record_update,
 )
 from orchestrator.tracking import tensorboard_folder
+from workers import numerics
 from workers.specs import library_versions
 
 
@@ -68,7 +69,7 @@ def create_run(
             seed=config.seed,
             env_id=config.env_id,
             features=resolved_features(config),
-            versions=dict(library_versions()),
+            versions=dict(library_versions()) | {"numerics": numerics.path()},
         )
         session.add(run)
         session.flush()
@@ -134,6 +135,8 @@ class Coordinator:
             run = repo.get_run(session, run_id)
             self.config = ExperimentConfig.model_validate(run.config)
             self.features = FeatureStore.of_run(run, self.config)
+            self._recorded_path = run.versions.get("numerics")
+        self.numerics = numerics.path()
         self.params = self.config.minsub.to_params()
         self.jobs = JobRunner(
             engine,
@@ -147,6 +150,7 @@ class Coordinator:
             poll_interval=poll_interval,
             heartbeat=self._heartbeat,
             log=self.log,
+            numerics=self.numerics,
         )
         self._dispatcher = dispatcher
         self._last_heartbeat = 0.0
@@ -159,6 +163,11 @@ class Coordinator:
         try:
             with session_scope(self.engine) as session:
                 self._prepare(session)
+            if change := numerics.difference(self._recorded_path, self.numerics):
+                self.jobs.warn(
+                    f"run {self.run_id} was created on another numeric path ({change}): what it "
+                    "trains from now on may differ from an uninterrupted run's"
+                )
             self.reporter.started(self._updated())
             while (stage := self._next_stage()) is not None:
                 self.jobs.run(stage.job_ids, background=stage.background)

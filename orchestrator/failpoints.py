@@ -14,8 +14,10 @@ import errno
 import os
 import signal
 from collections import Counter
+from typing import TYPE_CHECKING
 
-from sqlalchemy import Connection, Engine, event, exc
+if TYPE_CHECKING:
+    from sqlalchemy import Connection
 
 _hits: Counter[str] = Counter()
 _SIGNALS = {"KILL": signal.SIGKILL, "INT": signal.SIGINT, "STOP": signal.SIGSTOP}
@@ -47,6 +49,8 @@ def failpoint(name: str) -> None:
 def _fail_next_commit(message: str) -> None:
     """The next commit of any engine fails as the driver's would: raised once the transaction's
     statements have run, in place of the driver's commit, so that the transaction rolls back."""
+    # Here: `orchestrator.artifacts` imports this module for `--help` and `config show` too.
+    from sqlalchemy import Engine, event, exc
 
     def fail(conn: Connection) -> None:
         error = conn.dialect.loaded_dbapi.OperationalError(message)

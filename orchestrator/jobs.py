@@ -30,6 +30,7 @@ from orchestrator.features import FeatureStore
 from orchestrator.progress import Reporter
 from orchestrator.seeding import derive_seed, eval_seeds, report_seeds
 from workers.envs import adapter_for
+from workers.numerics import difference as numerics_difference
 from workers.specs import JobSpec, TrainSpec
 from workers.training import EpisodeRecord, TaskOutcome
 
@@ -248,7 +249,10 @@ class JobRunner:
         poll_interval: float,
         heartbeat: Callable[[], None],
         log: logging.Logger,
+        numerics: Mapping[str, str] | None = None,
     ) -> None:
+        """`numerics`: this process's numeric path (`workers.numerics.path`); a training reused
+        from a run created on another path is warned about, once per such run."""
         self.engine = engine
         self.run_id = run_id
         self.config = config
@@ -260,6 +264,8 @@ class JobRunner:
         self.poll_interval = poll_interval
         self.heartbeat = heartbeat
         self.log = log
+        self.numerics = numerics
+        self._paths_checked: set[int] = {run_id}  # runs whose numeric path was compared
         # What is queued or in flight, across stages (background reports outlive a stage).
         self._queue_first: deque[int] = deque()
         self._queue_later: deque[int] = deque()
@@ -424,6 +430,7 @@ class JobRunner:
         done = repo.get_job(session, done_id)
         if done.model_id is None:
             raise repo.StoredStateError(f"job {done.id} is done without a model")
+        self._check_path(session, done)
         model_done = repo.get_model(session, done.model_id)
         if evaluates(job):
             target = repo.get_model(session, job.spec["parent_model_id"])
@@ -460,6 +467,23 @@ class JobRunner:
         job.train_seconds = job.eval_seconds = 0.0
         self.log.info("job %s reused job %s", job.id, done.id)
         return True
+
+    def _check_path(self, session: Session, done: Job) -> None:
+        """Warn, once per run, when `done` comes from a run created on another numeric path."""
+        if self.numerics is None or done.run_id in self._paths_checked:
+            return
+        self._paths_checked.add(done.run_id)
+        recorded = repo.get_run(session, done.run_id).versions.get("numerics")
+        if change := numerics_difference(recorded, self.numerics):
+            self.warn(
+                f"run {self.run_id} reuses trainings of run {done.run_id}, which was created on "
+                f"another numeric path ({change})"
+            )
+
+    def warn(self, text: str) -> None:
+        """A warning for the run's log and for people (one line)."""
+        self.log.warning(text)
+        self.reporter.log(f"warning: {text}")
 
     def _store(self, outcome: TaskOutcome) -> JobState:
         """Store one task's outcome in one transaction; returns the job's new state (`done`,

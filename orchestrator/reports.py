@@ -153,8 +153,18 @@ def runs_overview(session: Session) -> list[dict[str, Any]]:
 def pool_at(session: Session, run_id: int, iteration: int | None) -> list[dict[str, Any]]:
     """The working set D as it stood after `iteration` (-1: the initial pool; None: now), each
     member with its kind (`novice`, `learner`, or a demonstrator's kind) and its source: the
-    file a demonstrator came from and its sha256, else the model's artifact and hash."""
+    file a demonstrator came from and its sha256, else the model's artifact and hash.
+
+    `IterationNotFoundError` for an iteration the run does not have: its pool would silently be
+    today's."""
     names = _member_names(repo.get_run(session, run_id))
+    if iteration is not None and iteration != -1:
+        last = repo.last_iteration(session, run_id)
+        if last is None or not 0 <= iteration <= last.index:
+            has = f"iterations 0 to {last.index}" if last is not None else "no iteration yet"
+            raise repo.IterationNotFoundError(
+                f"run {run_id} has no iteration {iteration}: it has {has} (-1: the initial pool)"
+            )
     members = repo.pool_members(session, run_id, after_iteration=iteration)
     models = repo.models_by_id(session, [m.model_id for m in members])
     reasons = repo.join_reasons(session, run_id)

@@ -414,7 +414,7 @@ def run_sweep(
         )
         metrics = result.metrics or {}
         # One column per grid key, so that a wide grid still reads as a table.
-        row = {"label": point["label"], **point["values"]} | {
+        row: dict[str, Any] = {"label": point["label"], **point["values"]} | {
             k: metrics.get(k) for k in SUMMARY_COLUMNS
         }
         if result.error is not None:

@@ -1,4 +1,4 @@
-"""Shared fixtures: a working directory per test, a database per test, a Ray cluster per module.
+"""Shared fixtures: a working directory and a database per test, one Ray cluster per session.
 
 This module is loaded by every test, the numpy-only `tests/minsub_core` included, so it imports
 nothing heavy: `tests.support` (which pulls in SQLAlchemy, Ray and SB3 through the orchestrator)
@@ -12,6 +12,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+# The numeric pin (workers.numerics) before any test loads torch, as `minsub-orch` does.
+import workers  # noqa: F401
 
 
 @pytest.fixture(autouse=True)
@@ -27,9 +30,10 @@ def db_url(tmp_path: Path) -> str:
     return f"sqlite:///{tmp_path / 'minsub.db'}"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[str]:
-    """A one-node Ray cluster (`ray start --head`, 2 CPUs) shared by a test module."""
+    """The test session's one Ray cluster (`ray start --head`, 2 CPUs, one node), started by the
+    first test that needs it: every test that runs on Ray shares it."""
     from tests.support import RayNode, free_port, short_temp_dir
 
     port = free_port()

@@ -49,11 +49,29 @@ def tiny_config(**overrides: Any) -> ExperimentConfig:
     return build_config(preset="smoke", overrides=merged)
 
 
+_DONE: dict[str, Any] = {}
+"""Job key -> the `JobResult` an `InlineDispatcher` got for it, for the whole test session."""
+
+
+def _memo_key(spec: Any, parent: Any) -> str | None:
+    """A job's key where its result may be remembered: a job is a pure function of its key on
+    one machine (ALGORITHM.md section 8), unless it writes files a test may look for (TensorBoard
+    logs, checkpoints)."""
+    from workers.models import model_hash
+
+    train = spec.train
+    if train is not None and (train.tensorboard_dir or train.checkpoint_every):
+        return None
+    return str(spec.key(None if parent is None else model_hash(parent)))
+
+
 class InlineDispatcher:
     """Runs each submitted job in this process, one per `wait` (no Ray): fast and deterministic.
 
     `fail(key, attempt)` returning True makes that attempt's training raise inside the worker
-    function. `executions` lists the job ids in the order their trainings ran.
+    function. `executions` lists the job ids in the order their trainings ran. A job whose key
+    an earlier job of the test session had (the tests drive many runs of one tiny config) gets
+    that job's result without training again (`_memo_key`).
     """
 
     workers = 2
@@ -81,7 +99,14 @@ class InlineDispatcher:
         self.executions.append(key)
         if self.fail(key, self.executions.count(key)):
             return [execute_job(key, spec, parent, None, _diverge)]
-        return [execute_job(key, spec, parent, None)]
+        memo = _memo_key(spec, parent)
+        if memo is not None and memo in _DONE:
+            now = time.time()
+            return [TaskOutcome(key, _DONE[memo], None, None, "inline", None, now, now)]
+        outcome = execute_job(key, spec, parent, None)
+        if memo is not None and outcome.result is not None:
+            _DONE[memo] = outcome.result
+        return [outcome]
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
         return {}

@@ -15,6 +15,8 @@ import pytest
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 QUICK_LAUNCH = "minsub-orch launch --workers 2"
+INSTALL = "pip install -c constraints.txt -e ."
+INSTALL_TESTS = "pip install -c constraints.txt -e '.[dev]'"
 SETUP = ("printf ",)
 """One-line shell steps the README runs too: they write a walkthrough's input files."""
 
@@ -40,8 +42,18 @@ def test_the_readme_shows_the_walkthrough() -> None:
     ):
         assert any(c.startswith(f"minsub-orch {verb}") for c in commands), verb
     first = README.read_text().split("```bash\n", 1)[1].splitlines()
-    assert first[0] == f"pip install torch==2.13.0 -e '.[dev]' && {QUICK_LAUNCH}"
-    assert first[1] == "python -m pytest"
+    assert first[0] == f"{INSTALL} && {QUICK_LAUNCH}"
+    assert first[1] == f"{INSTALL_TESTS} && python -m pytest"
+
+
+def test_ci_installs_as_the_readme_says() -> None:
+    """CI proves the README's two commands: the same locked installs, then its test command."""
+    ci = (README.parent / ".ci" / "run").read_text().splitlines()
+    installs = [line.removeprefix("python -m ").split(" --quiet")[0] for line in ci]
+    assert installs.count("pip install") == 2
+    assert f"python -m {INSTALL.replace('pip install', 'pip install --quiet')}" in ci
+    assert f"python -m {INSTALL_TESTS.replace('pip install', 'pip install --quiet')}" in ci
+    assert "python -m pytest" in ci
 
 
 def test_the_readme_offers_the_smoke_run_right_under_the_setup() -> None:

@@ -36,6 +36,7 @@ def numbers() -> dict:
     return _figures().campaign_numbers(make_readonly_engine(str(DB)))
 
 
+@pytest.mark.slow  # recomputes every figure of the campaign (bootstraps)
 def test_the_committed_numbers_are_the_committed_databases(numbers: dict) -> None:
     committed = json.loads((REPO / "docs" / "data" / "results.json").read_text())
     assert json.loads(json.dumps(numbers, default=str)) == committed

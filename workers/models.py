@@ -256,12 +256,24 @@ def _digest(obj: Any) -> Any:
 
 def model_hash(data: bytes) -> str:
     """sha256 hex of the artifact's content (module docstring: what is in, what is out)."""
+    return _content_hash(data, meta=True)
+
+
+def parameters_hash(data: bytes) -> str:
+    """sha256 hex of what the model computes (parameters, variables, normalisation), without
+    the metadata: equal for two trainings whose results are equal, whatever their recorded
+    versions or numeric pin."""
+    return _content_hash(data, meta=False)
+
+
+def _content_hash(data: bytes, *, meta: bool) -> str:
     entries = _entries(data)
     params, variables = read_parameters(data)
     content = {
-        "meta": json.loads(entries[_META]),
         "norm": json.loads(entries[_NORM]) if _NORM in entries else None,
         "params": _digest(params),
         "variables": _digest(variables),
     }
+    if meta:
+        content["meta"] = json.loads(entries[_META])
     return hashlib.sha256(_canonical(content)).hexdigest()

@@ -8,7 +8,8 @@ so that equal keys, in any run of a database, are one training (`reuse_trainings
 Identity (one definition, `_identity`, over canonical JSON): the spec with the *effective*
 hyperparameters (defaults resolved, so that a changed default never matches and a spelled-out
 default always does), the parent named by its artifact hash (not this database's row id), and
-the versions of the libraries that train (an upgrade trains again), and the evaluation protocol
+the versions of the libraries that train (an upgrade trains again) and the numeric pin, and the
+evaluation protocol
 (`EVALUATION_PROTOCOL`: a change of how episodes run evaluates again). Where a training saves
 (`checkpoint_dir`, `checkpoint_every`) and logs (`tensorboard_dir`) is not what it is, and is
 left out. A training's own identity (`TrainSpec.identity`, the same definition without the
@@ -31,6 +32,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from workers import numerics
 from workers.envs import adapter_for
 
 _MAX_SEED = 2**31 - 1
@@ -61,8 +63,11 @@ def library_versions() -> dict[str, str]:
 
 
 def training_versions() -> dict[str, str]:
-    """The versions that decide what a training computes (`library_versions` less Ray)."""
-    return {k: v for k, v in library_versions().items() if k in _TRAINING_LIBRARIES}
+    """What decides what a training computes: the versions of `library_versions` less Ray, and
+    the numeric pin (`workers.numerics.pin_text`: a pinned training and a native one are other
+    trainings, and a job trained before the pin is never reused by a pinned run)."""
+    found = {k: v for k, v in library_versions().items() if k in _TRAINING_LIBRARIES}
+    return found | {"numerics": numerics.pin_text()}
 
 
 def _identity(what: Mapping[str, Any]) -> str:

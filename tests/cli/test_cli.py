@@ -87,8 +87,9 @@ def test_sql_reads_the_views_in_every_format(finished_run: str, fmt: str) -> Non
         assert [row["iteration"] for row in json.loads(out)] == [0, 1]
     elif fmt == "csv":
         assert out.splitlines()[0] == "iteration,gamma" and len(out.splitlines()) == 3
-    else:
-        assert "2 row(s)" in out
+    else:  # not a terminal: the data alone
+        lines = out.splitlines()
+        assert lines[0].split() == ["iteration", "gamma"] and len(lines) == 3
 
 
 @pytest.mark.parametrize(

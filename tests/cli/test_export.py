@@ -117,9 +117,8 @@ def test_zoo_layout_is_the_zoos_experiment_folder(stored: dict[str, Any], tmp_pa
     assert isinstance(PPO.load(experiment / f"{name}.zip", device="cpu"), PPO)
 
 
-@pytest.mark.parametrize(
-    "env_id", [CURSOR, pytest.param(BIPEDAL, marks=pytest.mark.slow, id="bipedal")]
-)
+@pytest.mark.slow  # the zoo's `enjoy` in a subprocess
+@pytest.mark.parametrize("env_id", [CURSOR, pytest.param(BIPEDAL, id="bipedal")])
 def test_the_zoos_enjoy_runs_an_exported_model(
     stored: dict[str, Any], tmp_path: Path, env_id: str
 ) -> None:

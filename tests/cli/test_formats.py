@@ -65,10 +65,10 @@ def test_a_wide_sql_result_piped_is_one_line_per_row(finished_db: str) -> None:
     out = piped("sql", WIDE, "--db", finished_db).splitlines()
     columns = piped("sql", WIDE, "--format", "csv", "--db", finished_db).splitlines()[0].split(",")
     assert len(columns) > 20
-    # The title, the header with every column name in order, one line per row.
-    assert out[0] == "2 row(s)" and len(out) == 4, out[:6]
-    assert out[1].split() == columns
-    assert [line.split()[:2] for line in out[2:]] == [["1", "0"], ["1", "1"]]
+    # The header with every column name in order, one line per row: no title, data alone.
+    assert len(out) == 3, out[:6]
+    assert out[0].split() == columns
+    assert [line.split()[:2] for line in out[1:]] == [["1", "0"], ["1", "1"]]
 
 
 def test_a_table_too_wide_for_the_terminal_is_plain_text(
@@ -138,7 +138,7 @@ def test_help_shows_the_environment_variables() -> None:
     launch = runner.invoke(app, ["launch", "--help"], env=env).stdout
     for variable in ("MINSUB_DB", "MINSUB_STORAGE", "RAY_ADDRESS"):
         assert f"env var: {variable}" in launch, variable
-    assert "default ./minsub.db" in launch and "default ./minsub-runs" in launch
+    assert "default ./minsub.db" in launch and "./minsub-runs for ./minsub.db" in launch
     for command in (["status"], ["sql"], ["pool"], ["db", "upgrade"]):
         assert "env var: MINSUB_DB" in runner.invoke(app, [*command, "--help"], env=env).stdout
 

@@ -1,8 +1,9 @@
 """The reading commands do not load the training stack (issue 13: `status` took 2.4 s, 1.2 s of it
 importing torch, SB3 and Ray; docs/BENCHMARKS.md, "Reading commands").
 
-In a fresh interpreter: import the modules `status`, `pool` and `sql` use, then run each command
-on a finished run, and list what `sys.modules` holds. Robust where a timing is not.
+In a fresh interpreter: import the modules `status`, `pool` and `sql` use (or `cli.app` alone),
+then run each command on a finished run, and list what `sys.modules` holds. Robust where a timing
+is not. `config show` and `--help` are checked the same way.
 """
 
 from __future__ import annotations
@@ -60,11 +61,13 @@ def finished_db(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(db)
 
 
-def loaded_by(commands: list[list[str]]) -> dict[str, list[str]]:
-    """The modules a fresh interpreter holds after importing `READING_MODULES`
-    (`on_import`), and after running `commands` too (`after_commands`)."""
+def loaded_by(
+    commands: list[list[str]], modules: tuple[str, ...] = READING_MODULES
+) -> dict[str, list[str]]:
+    """The modules a fresh interpreter holds after importing `modules` (`on_import`), and after
+    running `commands` too (`after_commands`)."""
     done = subprocess.run(
-        [sys.executable, "-c", PROBE.format(modules=READING_MODULES, commands=commands)],
+        [sys.executable, "-c", PROBE.format(modules=modules, commands=commands)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -98,3 +101,30 @@ def test_plot_imports_no_torch_sb3_ray_or_scipy(finished_db: str, tmp_path: Path
     roots = {name.partition(".")[0] for name in loaded_by(commands)["after_commands"]}
     assert (tmp_path / "pareto.png").exists() and "matplotlib" in roots
     assert not roots & {"torch", "ray", "stable_baselines3", "scipy"}
+
+
+def roots_after(commands: list[list[str]]) -> set[str]:
+    """The top-level packages a fresh interpreter holds once `cli.app` ran `commands`."""
+    return {name.partition(".")[0] for name in loaded_by(commands, ("cli.app",))["after_commands"]}
+
+
+def test_config_show_and_help_import_no_database_nor_learner() -> None:
+    """`config show` took 3.5 s: checking the preset's hyperparameters imported SB3 and torch
+    (`orchestrator.config.LEARNER_KEYS`), and every command imported SQLAlchemy's ORM with
+    `cli.app`. It validates the config (pydantic) and the env's components (gymnasium)."""
+    roots = roots_after([["--help"], ["config", "show"], ["config", "show", "--preset", "smoke"]])
+    assert "pydantic" in roots and "gymnasium" in roots
+    unneeded = {"torch", "ray", "stable_baselines3", "sqlalchemy", *ALSO_UNNEEDED} - {"workers"}
+    assert not roots & unneeded, sorted(roots & unneeded)
+
+
+def test_status_pool_and_sql_import_no_numpy(finished_db: str) -> None:
+    """numpy (`db.repository`'s episode tables) is for the readers that read episodes."""
+    commands = [
+        ["status", "--db", finished_db],
+        ["pool", "1", "--db", finished_db],
+        ["sql", "SELECT * FROM runs", "--db", finished_db],
+    ]
+    roots = roots_after(commands)
+    unneeded = {"numpy", *TRAINING_STACK, *ALSO_UNNEEDED}
+    assert "sqlalchemy" in roots and not roots & unneeded, sorted(roots & unneeded)

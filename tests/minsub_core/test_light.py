@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 HEAVY = ("torch", "ray", "stable_baselines3", "gymnasium", "sqlalchemy")
 ROOT = Path(__file__).resolve().parents[2]
 CORE_TESTS = Path(__file__).resolve().parent
@@ -51,6 +53,7 @@ def _run(args: list[str], blocker: Path, log: Path) -> subprocess.CompletedProce
     )
 
 
+@pytest.mark.slow  # the core tests again, in a subprocess
 def test_core_tests_pass_without_the_heavy_stack(tmp_path: Path) -> None:
     blocker = tmp_path / "blocker"
     blocker.mkdir()

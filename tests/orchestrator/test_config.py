@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.config import PRESETS, ConfigError, ExperimentConfig, build_config, config_to_toml
+from orchestrator.config import (
+    PRESETS,
+    ConfigError,
+    ExperimentConfig,
+    build_config,
+    check_hyperparams,
+    config_to_toml,
+)
 from orchestrator.seeding import derive_seed, eval_seeds
 
 
@@ -17,6 +24,26 @@ def test_every_preset_validates_and_round_trips_through_toml(preset: str, tmp_pa
     path.write_text(config_to_toml(config, preset=preset))
     assert build_config(file=path) == config  # the file names its preset
     assert build_config(preset=preset, file=path) == config
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_every_presets_hyperparameters_suit_its_learner(preset: str) -> None:
+    """`load_config` checks the hyperparameters only once the config changes the learner from
+    its preset's (`LEARNER_KEYS`; SB3 and torch cost `config show` 2 s): this checks the rest."""
+    check_hyperparams(build_config(preset=preset))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"algo": "sac"},  # quick's n_steps and clip_range are PPO's
+        {"hyperparams": {"bogus_key": 1}},
+        {"hyperparams": {"n_envs": 0}},
+    ],
+)
+def test_a_learner_changed_from_the_presets_is_checked(overrides: dict[str, object]) -> None:
+    with pytest.raises(ConfigError, match="hyperparams"):
+        build_config(preset="quick", overrides=overrides)
 
 
 def test_a_file_builds_on_the_preset_it_names(tmp_path: Path) -> None:

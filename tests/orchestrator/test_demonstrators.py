@@ -109,7 +109,7 @@ def test_a_pool_of_every_kind_runs_to_the_end_and_pool_lists_them(
     url, _ = finished
     code, out = invoke("pool", "1", "--iteration", "-1", "--db", url)
     assert code == 0, out
-    lines = [line.split() for line in out.splitlines()[2:]]
+    lines = [line.split() for line in out.splitlines()[1:]]  # under the header
     assert [line[2] for line in lines] == KINDS
     assert [line[3] for line in lines] == ["default", "expert", "player", "dataset", "table"]
     assert "initial pool: demonstrator 'table' (features)" in out

@@ -60,15 +60,17 @@ def test_what_crosses_the_ray_boundary_unpickles_without_the_training_stack() ->
 
 
 @pytest.fixture(scope="module")
-def local_ray() -> Iterator[None]:
+def local_ray(ray_cluster: str) -> Iterator[None]:
+    """This process joins the test session's one Ray cluster (`ray_cluster`)."""
     import ray
 
-    started = init_ray(address=None, num_cpus=2)
+    started = init_ray(address=ray_cluster, num_cpus=2)
     yield
     if started:
         ray.shutdown()
 
 
+@pytest.mark.slow  # Ray
 def test_a_dispatcher_runs_the_function_it_is_given(local_ray: None) -> None:
     dispatcher = RayDispatcher(workers=2, job=stand_in)
     for key, seeds in ((1, (11,)), (2, (12, 14)), (3, (13,))):
@@ -83,6 +85,7 @@ def test_a_dispatcher_runs_the_function_it_is_given(local_ray: None) -> None:
     assert outcomes[3].result is None and "unlucky seed" in (outcomes[3].error or "")
 
 
+@pytest.mark.slow  # Ray
 def test_progress_comes_from_the_board_without_waiting_for_it(local_ray: None) -> None:
     dispatcher = RayDispatcher(workers=1, job=stand_in)
     dispatcher.submit(

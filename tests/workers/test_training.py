@@ -73,6 +73,7 @@ def test_same_spec_twice_gives_same_model_and_evaluation(parent: TrainOutput) ->
     )
 
 
+@pytest.mark.slow  # a training in a subprocess
 def test_same_hash_in_another_process(parent: TrainOutput) -> None:
     # A Ray worker is another process, with another PYTHONHASHSEED: the pickled part of the SB3
     # zip may differ there, the content hash must not.
@@ -137,6 +138,7 @@ def test_warm_start_rejects_another_network(parent: TrainOutput) -> None:
         train(spec)
 
 
+@pytest.mark.slow  # real off-policy trainings
 @pytest.mark.parametrize("algo", ["td3", "sac"])
 def test_off_policy_algorithms_end_to_end(algo: str) -> None:
     spec = _spec(algo=algo, timesteps=300, hyperparams={"learning_starts": 100})
