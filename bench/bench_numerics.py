@@ -73,23 +73,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=4096)
     parser.add_argument("--repeats", type=int, default=3, help="pinned/native pairs for the cost")
+    parser.add_argument("--cost-only", action="store_true", help="skip the table of bits")
     args = parser.parse_args()
 
-    print(f"## Bits: one {args.timesteps}-step PPO per row")
+    if not args.cost_only:
+        bits(args.timesteps)
+    cost(args.timesteps, args.repeats)
+
+
+def bits(timesteps: int) -> None:
+    print(f"## Bits: one {timesteps}-step PPO per row")
     print("| settings | parameters hash | CPU capability | steps per CPU-second |")
     print("|---|---|---|---|")
     for label, settings in SETTINGS.items():
-        got = child(args.timesteps, settings)
+        got = child(timesteps, settings)
         print(
             f"| {label} | `{got['hash'][:12]}` | {got['path']['cpu_capability']} | "
             f"{got['steps_per_cpu_second']:.0f} |"
         )
+
+
+def cost(timesteps: int, repeats: int) -> None:
     rates: dict[str, list[float]] = {"pinned": [], "native": []}
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         for label in rates:
-            rates[label].append(child(args.timesteps, SETTINGS[label])["steps_per_cpu_second"])
+            rates[label].append(child(timesteps, SETTINGS[label])["steps_per_cpu_second"])
     pinned, native = (statistics.median(rates[k]) for k in ("pinned", "native"))
-    print(f"\n## Cost: {args.repeats} alternating pairs, medians of steps per CPU-second")
+    print(f"\n## Cost: {repeats} alternating pairs of {timesteps} steps")
+    print("medians of steps per CPU-second:")
     print(f"pinned {pinned:.0f}, native {native:.0f}, pinned / native {pinned / native:.3f}")
     for label, runs in rates.items():
         print(f"{label}: {[round(r) for r in runs]}")

@@ -1,10 +1,12 @@
-"""Which numeric code path trained a stored model: train its job again under each MKL setting.
+"""Which numeric code path trained a stored model: run its job again under each MKL setting.
 
-A training is a pure function of its spec and the numeric path (`workers.numerics`), so training a
-stored job's spec again here, unpinned (``MINSUB_NUMERICS=native``) under each of MKL's code
-paths, and comparing the model's hash with the stored one names the path that made it (or none of
-them, when the stored model came from a path this CPU cannot take). Each setting is a fresh
-subprocess; `--parallel` of them run at once.
+A job is a pure function of its spec and the numeric path (`workers.numerics`), so running a
+stored job again here, unpinned (``MINSUB_NUMERICS=native``) under each of MKL's code paths, and
+comparing its episodes (env returns and lengths, on the job's own evaluation seeds) with the
+stored ones names the path that made it, or none, when the stored model came from a path this
+CPU cannot take. Episodes, not artifact hashes: a slim database (`db export`) keeps no artifacts,
+and an artifact's hash covers its metadata, which names the pin since the pin exists. Each
+setting is a fresh subprocess; `--parallel` of them run at once.
 
     python bench/numeric_path_of.py --db results/results.db --job 1
 """
@@ -28,13 +30,13 @@ CHILD = """
 import json, sys
 import workers
 from workers.specs import JobSpec
-from workers.training import train
-spec = JobSpec.from_json(json.loads(sys.stdin.read()))
-print(train(spec.train).model_hash)
+from workers.training import run_job
+result = run_job(JobSpec.from_json(json.loads(sys.stdin.read())))
+print(json.dumps([[e.env_return, e.length] for e in result.episodes]))
 """
 
 
-def trained_hash(spec: str, setting: str) -> str:
+def episodes(spec: str, setting: str) -> list[list[float]]:
     env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
     if setting == "pinned":
         env.pop("MINSUB_NUMERICS", None)
@@ -46,7 +48,8 @@ def trained_hash(spec: str, setting: str) -> str:
         [sys.executable, "-c", CHILD], input=spec, cwd=ROOT, env=env,
         capture_output=True, text=True, check=True,
     )
-    return done.stdout.strip().splitlines()[-1]
+    found: list[list[float]] = json.loads(done.stdout.strip().splitlines()[-1])
+    return found
 
 
 def main() -> None:
@@ -57,18 +60,27 @@ def main() -> None:
     parser.add_argument("--parallel", type=int, default=2)
     args = parser.parse_args()
     with sqlite3.connect(f"file:{args.db}?mode=ro", uri=True) as db:
-        spec, stored = db.execute(
-            "SELECT j.spec, m.artifact_hash FROM jobs j JOIN models m ON m.id = j.model_id "
-            "WHERE j.id = ?",
-            (args.job,),
-        ).fetchone()
-    versions = json.loads(spec).get("versions")
-    print(f"job {args.job}: stored model {stored[:12]} ({versions or 'versions in the run row'})")
+        (spec,) = db.execute("SELECT spec FROM jobs WHERE id = ?", (args.job,)).fetchone()
+        stored = [
+            [ret, length]
+            for ret, length in db.execute(
+                "SELECT e.env_return, e.length FROM episodes e JOIN jobs j "
+                "ON e.model_id = j.model_id AND e.purpose = 'selection' AND e.env_id = ? "
+                "WHERE j.id = ? ORDER BY e.seed_index",
+                (json.loads(spec)["env_id"], args.job),
+            )
+        ]
+    print(f"job {args.job}, stored: returns {_returns(stored)}")
     with ThreadPoolExecutor(args.parallel) as pool:
-        hashes = pool.map(lambda s: trained_hash(spec, s), args.settings)
-        for setting, digest in zip(args.settings, hashes, strict=True):
-            same = "the stored model" if digest == stored else "another model"
-            print(f"MKL_CBWR {setting:<10} {digest[:12]}  {same}")
+        found = pool.map(lambda s: episodes(spec, s), args.settings)
+        for setting, got in zip(args.settings, found, strict=True):
+            mine = got[: len(stored)]  # the training env's episodes come first
+            same = "the stored episodes" if mine == stored else "other episodes"
+            print(f"MKL_CBWR {setting:<10} returns {_returns(mine)}: {same}")
+
+
+def _returns(episodes: list[list[float]]) -> str:
+    return ", ".join(f"{ret:.1f}" for ret, _ in episodes)
 
 
 if __name__ == "__main__":
