@@ -6,8 +6,10 @@ extra (``dev``, ``mujoco``, ...): pip installs only what the requested extras ne
 pinned version. It is made for CPython 3.11 on x86-64 Linux, with the CPU build of torch.
 
     python scripts/lock.py            # refresh: resolve pyproject.toml anew, write the lock
-    python scripts/lock.py --check    # CI: the lock satisfies pyproject.toml, and every package
-                                      # installed here is the locked version
+    python scripts/lock.py --check --extras dev
+        # CI: the lock satisfies pyproject.toml, and every package the project (with those
+        # extras) needs is installed at its locked version; other packages (a system Python's
+        # own) are not the project's and are ignored
 
 Refreshing asks pip to resolve the project with all its extras from scratch (``pip install
 --dry-run --ignore-installed --report``: nothing is installed), so it takes each package's newest
@@ -92,8 +94,42 @@ def write_lock(pins: dict[str, str], path: Path = LOCK) -> None:
     path.write_text(HEADER + "\n".join(lines) + "\n")
 
 
-def problems(pins: dict[str, Version]) -> list[str]:
-    """What is wrong with the lock against pyproject.toml and this environment."""
+def installed_closure(extras: set[str]) -> tuple[dict[str, Version], list[str]]:
+    """The installed packages the project needs with ``extras``, transitively: name -> version.
+
+    Walks the installed distributions' own requirements from the project down, evaluating
+    markers for this interpreter and for the extras each package was asked for. Packages outside
+    this closure (a system Python's own, say) are not the project's and are not looked at.
+    Returns the closure and the required packages that are not installed.
+    """
+    found: dict[str, Version] = {}
+    missing: list[str] = []
+    asked: dict[str, set[str]] = {}
+    todo: list[tuple[str, set[str]]] = [(PROJECT, set(extras))]
+    while todo:
+        name, wanted = todo.pop()
+        key = canonicalize_name(name)
+        if key in asked and wanted <= asked[key]:
+            continue
+        asked[key] = asked.get(key, set()) | wanted
+        try:
+            dist = metadata.distribution(key)
+        except metadata.PackageNotFoundError:
+            missing.append(name)
+            continue
+        if key not in {PROJECT, *SEEDED}:
+            found[key] = Version(dist.version)
+        for line in dist.requires or []:
+            req = Requirement(line)
+            if req.marker is None or any(
+                req.marker.evaluate({"extra": extra}) for extra in {"", *asked[key]}
+            ):
+                todo.append((req.name, set(req.extras)))
+    return found, missing
+
+
+def problems(pins: dict[str, Version], extras: set[str]) -> list[str]:
+    """What is wrong with the lock against pyproject.toml and this environment's install."""
     found = []
     for where, req in requirements():
         pinned = pins.get(canonicalize_name(req.name))
@@ -101,11 +137,9 @@ def problems(pins: dict[str, Version]) -> list[str]:
             found.append(f"{req.name} ({where} in pyproject.toml) is not in the lock")
         elif not req.specifier.contains(pinned, prereleases=True):
             found.append(f"{req.name}=={pinned} in the lock does not satisfy {req} ({where})")
-    for dist in metadata.distributions():
-        name = canonicalize_name(dist.metadata["Name"])
-        if name in {PROJECT, *SEEDED}:
-            continue
-        installed = Version(dist.version)
+    closure, missing = installed_closure(extras)
+    found += [f"{name} is required but not installed" for name in sorted(missing)]
+    for name, installed in sorted(closure.items()):
         if name not in pins:
             found.append(f"{name} {installed} is installed but not in the lock")
         elif Version(installed.public) != pins[name]:
@@ -116,18 +150,28 @@ def problems(pins: dict[str, Version]) -> list[str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="check instead of refreshing")
+    parser.add_argument(
+        "--extras", default="", help="with --check: the extras installed, comma-separated (dev,...)"
+    )
     args = parser.parse_args()
     if not args.check:
         write_lock(resolve())
         print(f"wrote {LOCK.relative_to(ROOT)}; run the tests on it before committing")
         return 0
-    found = problems(read_lock())
+    extras = {canonicalize_name(e) for e in args.extras.split(",") if e}
+    unknown = extras - {canonicalize_name(e) for e in pyproject()["project"].get(
+        "optional-dependencies", {})}
+    if unknown:
+        parser.error(f"no such extra in pyproject.toml: {', '.join(sorted(unknown))}")
+    found = problems(read_lock(), extras)
     for line in found:
         print(f"lock: {line}", file=sys.stderr)
     if found:
         print("lock: refresh it with `python scripts/lock.py`", file=sys.stderr)
         return 1
-    print(f"lock: {LOCK.name} matches pyproject.toml and this environment")
+    closure, _ = installed_closure(extras)
+    print(f"lock: {LOCK.name} matches pyproject.toml, and the {len(closure)} packages the"
+          f" project needs here are at their locked versions")
     return 0
 
 
