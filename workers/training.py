@@ -42,13 +42,14 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from workers import hyperparams as hp_mod
+from workers.batched import BatchedPolicy
 from workers.callbacks import EveryTimesteps, ProgressCallback, ProgressFn
 from workers.envs import WeightedReward, adapter_for, make
 from workers.hyperparams import ALGORITHMS
 from workers.models import LoadedModel, dump_model, load_model, model_hash, read_meta, read_norm
 from workers.models import read_parameters as _read_parameters
 from workers.outcome import JobResult, TaskOutcome
-from workers.rollout import EpisodeRecord, run_episode
+from workers.rollout import EpisodeRecord, rollout, rollouts
 from workers.specs import JobSpec, TrainSpec, training_versions
 
 __all__ = [
@@ -254,30 +255,49 @@ def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput
     )
 
 
-def evaluate(model: bytes | LoadedModel, env_id: str, seeds: Sequence[int]) -> list[EpisodeRecord]:
+def evaluate(
+    model: bytes | LoadedModel | BatchedPolicy,
+    env_id: str,
+    seeds: Sequence[int],
+    *,
+    side_by_side: bool = True,
+) -> list[EpisodeRecord]:
     """One deterministic episode per seed on `env_id` (the env's own reward, all components).
 
     Each episode gets an env of its own: BipedalWalker keeps its Box2D world (terrain bodies,
     contacts) across `reset(seed)`, so in a shared env an episode depended on the episodes run
     before it (seed 20 returned 257.6 alone and -29.2 after seeds 18 and 19). With one env per
-    episode an episode is a function of (model, env, seed) only, whatever chunk it runs in."""
-    loaded = model if isinstance(model, LoadedModel) else load_model(model)
+    episode an episode is a function of (model, env, seed) only, whatever chunk it runs in.
+
+    The episodes run side by side, one batched policy call per step (`workers.rollout.rollouts`
+    with a `BatchedPolicy`); ``side_by_side=False`` runs them one after another with
+    ``predict`` per step, the evaluator before it, which gives the same episodes bit for bit."""
+    if isinstance(model, BatchedPolicy):
+        loaded = model.loaded
+    else:
+        loaded = model if isinstance(model, LoadedModel) else load_model(model)
     adapter_for(env_id)  # a clear ValueError for an unknown env id
-    episodes: list[EpisodeRecord] = []
+    envs: list[Any] = []
     with single_thread():
-        for seed in seeds:
-            env = make(env_id)
-            try:
+        try:
+            for _ in seeds:
+                envs.append(env := make(env_id))
                 expected = loaded.model.observation_space.shape
                 if env.observation_space.shape != expected:
                     raise ValueError(
                         f"env_id: {env_id!r} observations have shape "
                         f"{env.observation_space.shape}, the model expects {expected}"
                     )
-                episodes.append(run_episode(loaded, env, env_id, int(seed)))
-            finally:
+            if side_by_side:
+                policy = model if isinstance(model, BatchedPolicy) else BatchedPolicy(loaded)
+                done = rollouts(policy, envs, env_id, [int(s) for s in seeds])
+            else:
+                pairs = zip(envs, seeds, strict=True)
+                done = [rollout(loaded.act, e, env_id, int(s)) for e, s in pairs]
+        finally:
+            for env in envs:
                 env.close()
-    return episodes
+    return [r.record for r in done]
 
 
 def run_job(spec: JobSpec, *, progress: ProgressFn | None = None) -> JobResult:
@@ -304,8 +324,9 @@ def run_job(spec: JobSpec, *, progress: ProgressFn | None = None) -> JobResult:
 
 
 def _evaluate_all(loaded: LoadedModel, spec: JobSpec) -> tuple[EpisodeRecord, ...]:
+    policy = BatchedPolicy(loaded)
     return tuple(
         ep
         for env_id in (spec.env_id, *spec.eval_env_ids)
-        for ep in evaluate(loaded, env_id, spec.eval_seeds)
+        for ep in evaluate(policy, env_id, spec.eval_seeds)
     )

@@ -1,0 +1,102 @@
+"""The side-by-side evaluator: each row of a batched policy call, and so each episode, is bit for
+bit what the one-episode-at-a-time evaluator with ``predict`` per step gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from workers.batched import BatchedPolicy, RowExactLinear, batched_width, row_exact_linear
+from workers.models import load_model
+from workers.training import TrainSpec, evaluate, train
+
+CURSOR = "minsub/CursorPointing-v0"
+
+
+def _bits(t: torch.Tensor) -> bytes:
+    return t.contiguous().view(torch.uint8).numpy().tobytes()
+
+
+@pytest.mark.parametrize(
+    ("inp", "out"),
+    # BipedalWalker's PPO (24 -> 64 -> 64 -> 4), the zoo's TD3/SAC (400, 300), the cursor's
+    # (32, 2), and narrow layers that bmm computes with a loop of its own or not at all alike.
+    [(24, 64), (64, 64), (64, 4), (24, 400), (400, 300), (300, 4), (32, 2), (64, 1), (8, 8)],
+)
+@pytest.mark.parametrize("n", [2, 3, 17, 64])
+def test_each_row_of_a_batch_has_the_bits_of_a_one_row_linear(inp: int, out: int, n: int) -> None:
+    gen = torch.Generator().manual_seed(n * 7 + inp)
+    weight, bias = torch.randn(out, inp, generator=gen), torch.randn(out, generator=gen)
+    x = torch.randn(n, inp, generator=gen) * 3
+    rows = torch.cat([F.linear(x[i : i + 1], weight, bias) for i in range(n)])
+    assert _bits(row_exact_linear(x, weight, bias)) == _bits(rows)
+    layer = torch.nn.Linear(inp, out)
+    with torch.no_grad():
+        layer.weight.copy_(weight)
+        layer.bias.copy_(bias)
+    assert _bits(RowExactLinear(layer)(x)) == _bits(rows)
+
+
+def test_a_plain_batched_linear_would_round_otherwise() -> None:
+    """Why the evaluator needs RowExactLinear: one n-row product rounds unlike n 1-row ones."""
+    gen = torch.Generator().manual_seed(0)
+    weight, bias = torch.randn(64, 24, generator=gen), torch.randn(64, generator=gen)
+    x = torch.randn(20, 24, generator=gen) * 3
+    rows = torch.cat([F.linear(x[i : i + 1], weight, bias) for i in range(20)])
+    assert _bits(F.linear(x, weight, bias)) != _bits(rows)
+    assert batched_width(24, 64, torch.float32, True) == 64  # no padding needed at this shape
+
+
+@pytest.fixture(scope="module", params=["ppo", "td3", "sac"])
+def cursor_model(request: pytest.FixtureRequest) -> bytes:
+    # PPO on the cursor env normalises its observations (VecNormalize statistics in the model).
+    spec = TrainSpec(env_id=CURSOR, weights={}, seed=3, timesteps=384, algo=request.param)
+    return train(spec).model
+
+
+def test_side_by_side_episodes_are_the_sequential_ones_on_the_cursor(cursor_model: bytes) -> None:
+    loaded = load_model(cursor_model)
+    policy = BatchedPolicy(loaded)
+    assert policy.exact
+    assert (loaded.norm is not None) == (loaded.algo == "ppo")
+    seeds = list(range(40, 56))
+    side_by_side = evaluate(policy, CURSOR, seeds)
+    assert side_by_side == evaluate(cursor_model, CURSOR, seeds, side_by_side=False)
+    assert len({e.length for e in side_by_side}) > 1  # episodes drop out at different steps
+
+
+def test_a_policy_whose_batch_differs_from_predict_falls_back(
+    cursor_model: bytes, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    forward = BatchedPolicy._forward
+
+    def off_by_an_ulp(self: BatchedPolicy, obs: np.ndarray) -> np.ndarray:
+        actions = forward(self, obs)
+        return np.nextafter(actions, np.inf, dtype=actions.dtype)
+
+    monkeypatch.setattr(BatchedPolicy, "_forward", off_by_an_ulp)
+    loaded = load_model(cursor_model)
+    policy = BatchedPolicy(loaded)
+    assert not policy.exact
+    obs = np.random.default_rng(0).standard_normal((4, *loaded.model.observation_space.shape))
+    expected = np.stack([loaded.act(row) for row in obs])
+    assert _bits(torch.from_numpy(policy(obs))) == _bits(torch.from_numpy(expected))
+
+
+@pytest.mark.slow
+def test_side_by_side_episodes_are_the_sequential_ones_on_bipedal_walker() -> None:
+    """A PPO model with VecNormalize statistics, on both BipedalWalker envs."""
+    spec = TrainSpec(
+        "BipedalWalker-v3", {}, seed=1, timesteps=1024, hyperparams={"n_envs": 2, "n_steps": 256}
+    )
+    data = train(spec).model
+    loaded = load_model(data)
+    assert loaded.norm is not None
+    policy = BatchedPolicy(loaded)
+    assert policy.exact
+    for env_id in ("BipedalWalker-v3", "BipedalWalkerHardcore-v3"):
+        seeds = list(range(7))
+        side_by_side = evaluate(policy, env_id, seeds)
+        assert side_by_side == evaluate(loaded, env_id, seeds, side_by_side=False), env_id
