@@ -15,11 +15,15 @@ rotating order (so that drift in the machine's speed hits all alike):
 Times are this thread's CPU time (``time.thread_time``: other processes do not count), per env
 step, the median over repeats. The breakdown splits each evaluator's time into env creation,
 reset and step (from the project-env replay), the policy (its calls, timed inside an instrumented
-run of the same loop, normalisation included) and the rest (the loop's own bookkeeping). Each
-repeat also checks that the two evaluators gave the same episodes.
+run of the same loop, normalisation included) and the rest (the loop's own bookkeeping). The
+first repeat also checks that the two evaluators give the same episodes.
 
     python bench/bench_eval.py --db minsub.db --run 1          # the run's result model
     python bench/bench_eval.py --model path/to/model.zip --episodes 20 --repeats 5
+
+``--groups 1,4,20``: the side-by-side evaluator in groups of that many episodes at a time, and
+the recorded actions replayed on project envs one after another and all in turn (no policy):
+what running envs side by side costs in the cache, against the policy calls it saves.
 
 ``--check-stored``: re-evaluate every stored episode of the run's models with the side-by-side
 evaluator and compare it with the database, field for field (the stored jobs stay valid).
@@ -166,7 +170,7 @@ def bench_env(loaded: LoadedModel, env_id: str, seeds: list[int], repeats: int) 
             policy_seconds(one_row, env_id, seeds, side_by_side=False))
         parts.setdefault("policy side by side", []).append(
             policy_seconds(batched, env_id, seeds, side_by_side=True))
-        if side_by_side() != sequential():
+        if r == 0 and side_by_side() != sequential():
             sys.exit(f"{env_id}: the side-by-side episodes differ from the sequential ones")
     med = {k: statistics.median(v) for k, v in samples.items()}
     part = {k: statistics.median(v) for k, v in parts.items()}
@@ -195,6 +199,52 @@ def print_report(res: dict[str, Any], repeats: int) -> None:
         print(f"  {name:<13} " + ", ".join(cells))
     print(f"  components: project env step - raw env step = "
           f"{(med['project env'] - med['raw env']) / steps * 1e3:.4f} ms/step")
+
+
+def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any]]) -> float:
+    """CPU seconds to step the envs in turn, one step of each live one at a time (no policy)."""
+    envs = [make(env_id) for _ in seeds]
+    t = time.thread_time()
+    for env, seed in zip(envs, seeds, strict=True):
+        env.reset(seed=seed)
+    step, live = 0, list(range(len(envs)))
+    while live:
+        live = [i for i in live if step < len(actions[i]) and not any(
+            envs[i].step(actions[i][step])[2:4])]
+        step += 1
+    spent = time.thread_time() - t
+    for env in envs:
+        env.close()
+    return spent
+
+
+def bench_groups(loaded: LoadedModel, env_id: str, seeds: list[int], groups: list[int],
+                 repeats: int) -> None:
+    actions = record_actions(loaded, env_id, seeds)
+    steps = sum(len(a) for a in actions)
+    policy = BatchedPolicy(loaded)
+
+    def grouped(size: int) -> float:
+        t = time.thread_time()
+        for start in range(0, len(seeds), size):
+            evaluate(policy, env_id, seeds[start : start + size])
+        return time.thread_time() - t
+
+    variants: list[tuple[str, Callable[[], float]]] = [
+        ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
+        ("replay, one after another",
+         lambda: replay(lambda: make(env_id), seeds, actions)["step"]),
+        ("replay, in turn", lambda: interleaved_replay(env_id, seeds, actions)),
+    ] + [(f"side by side, groups of {g}", lambda g=g: grouped(g)) for g in groups]
+    samples: dict[str, list[float]] = {}
+    for r in range(repeats):
+        for name, run in variants[r % len(variants):] + variants[: r % len(variants)]:
+            samples.setdefault(name, []).append(run())
+    raw = statistics.median(samples["raw env"]) / steps
+    print(f"\n{env_id}: {len(seeds)} episodes, {steps} steps, median of {repeats} repeats")
+    for name, values in samples.items():
+        per = statistics.median(values) / steps
+        print(f"  {name:<30} {per * 1e3:.4f} ms/step  {per / raw:.2f}x raw env")
 
 
 def check_stored(db: Path, run: int) -> int:
@@ -242,6 +292,7 @@ def main() -> int:
     parser.add_argument("--env-ids", nargs="+", default=list(ENV_IDS))
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--groups", help="comma-separated group sizes (see the docstring)")
     parser.add_argument("--check-stored", action="store_true")
     args = parser.parse_args()
     if args.check_stored:
@@ -256,7 +307,11 @@ def main() -> int:
     print(f"model {path.name} ({loaded.algo}, {loaded.meta.get('timesteps')} timesteps), "
           f"{platform.processor() or platform.machine()}, python {platform.python_version()}")
     for env_id in args.env_ids:
-        print_report(bench_env(loaded, env_id, seeds, args.repeats), args.repeats)
+        if args.groups:
+            sizes = [int(g) for g in args.groups.split(",")]
+            bench_groups(loaded, env_id, seeds, sizes, args.repeats)
+        else:
+            print_report(bench_env(loaded, env_id, seeds, args.repeats), args.repeats)
     return 0
 
 

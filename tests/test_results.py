@@ -33,13 +33,16 @@ def _figures() -> ModuleType:
 
 @pytest.fixture(scope="module")
 def numbers() -> dict:
-    return _figures().campaign_numbers(make_readonly_engine(str(DB)))
+    """The committed numbers (docs/data/results.json): the slow test below proves them equal to
+    what `figures.campaign_numbers` recomputes from the database (10 s of bootstraps)."""
+    committed: dict = json.loads((REPO / "docs" / "data" / "results.json").read_text())
+    return committed
 
 
 @pytest.mark.slow  # recomputes every figure of the campaign (bootstraps)
 def test_the_committed_numbers_are_the_committed_databases(numbers: dict) -> None:
-    committed = json.loads((REPO / "docs" / "data" / "results.json").read_text())
-    assert json.loads(json.dumps(numbers, default=str)) == committed
+    recomputed = _figures().campaign_numbers(make_readonly_engine(str(DB)))
+    assert json.loads(json.dumps(recomputed, default=str)) == numbers
     assert "minsub/seed=0" in numbers["runs"]
 
 

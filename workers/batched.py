@@ -60,13 +60,22 @@ def _padded(
     return w, b
 
 
-def _bmm_rows(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-    """``linear`` as n 1-row products in one batched matrix product: shape (n, width)."""
-    n = x.shape[0]
-    w = weight.t().expand(n, *weight.t().shape)
-    if bias is None:
-        return torch.bmm(x.unsqueeze(1), w)[:, 0]
-    return torch.baddbmm(bias.expand(n, 1, bias.shape[0]), x.unsqueeze(1), w)[:, 0]
+Operands = tuple[torch.Tensor, torch.Tensor | None]
+"""The weight, transposed and expanded to (n, in, width), and the bias expanded to (n, 1, width)."""
+
+
+def _operands(weight: torch.Tensor, bias: torch.Tensor | None, n: int) -> Operands:
+    """The batched product's operands for n rows: views of `weight` and `bias`, not copies."""
+    w = weight.t().expand(n, weight.shape[1], weight.shape[0])
+    return w, None if bias is None else bias.expand(n, 1, bias.shape[0])
+
+
+def _bmm_rows(x: torch.Tensor, operands: Operands, out: int) -> torch.Tensor:
+    """``linear`` as n 1-row products in one batched matrix product: shape (n, out)."""
+    w, b = operands
+    if b is None:
+        return torch.bmm(x.unsqueeze(1), w)[:, 0, :out]
+    return torch.baddbmm(b, x.unsqueeze(1), w)[:, 0, :out]
 
 
 def _same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:
@@ -93,7 +102,7 @@ def batched_width(inp: int, out: int, dtype: torch.dtype, bias: bool) -> int | N
         for width in dict.fromkeys((out, max(out, -(-_BMM_MIN_PRODUCT // inp)))):
             wp, bp = _padded(w, b, width)
             if all(
-                _same_bits(_bmm_rows(x, wp, bp)[:, :out], e)
+                _same_bits(_bmm_rows(x, _operands(wp, bp, len(x)), out), e)
                 for x, e in zip(probes, expected, strict=True)
             ):
                 _WIDTHS[key] = width
@@ -111,12 +120,13 @@ def row_exact_linear(
     width = batched_width(inp, out, weight.dtype, bias is not None)
     if width is None:
         return _per_row(x, weight, bias)
-    return _bmm_rows(x, *_padded(weight, bias, width))[:, :out]
+    return _bmm_rows(x, _operands(*_padded(weight, bias, width), x.shape[0]), out)
 
 
 class RowExactLinear(torch.nn.Module):
     """An ``nn.Linear`` (its parameters, fixed) that computes each row of a batch with the bits
-    of a 1-row call: :func:`row_exact_linear`, with the padded weights made once."""
+    of a 1-row call: :func:`row_exact_linear`, with the padded weights made once and their
+    batched views once per batch size."""
 
     def __init__(self, linear: torch.nn.Linear) -> None:
         super().__init__()
@@ -127,13 +137,17 @@ class RowExactLinear(torch.nn.Module):
         self.out = out
         self.width = batched_width(inp, out, weight.dtype, bias is not None)
         self.wide = None if self.width is None else _padded(weight, bias, self.width)
+        self._operands: dict[int, Operands] = {}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 2 or x.shape[0] < 2:
+        n = x.shape[0]
+        if x.dim() != 2 or n < 2:
             return F.linear(x, self.weight, self.bias)
         if self.wide is None:
             return _per_row(x, self.weight, self.bias)
-        return _bmm_rows(x, *self.wide)[:, : self.out]
+        if n not in self._operands:
+            self._operands[n] = _operands(*self.wide, n)
+        return _bmm_rows(x, self._operands[n], self.out)
 
 
 def _row_exact_copy(policy: BasePolicy) -> BasePolicy:
@@ -180,7 +194,7 @@ class BatchedPolicy:
         # predict's own conversion: a float32 tensor (SB3's preprocess_obs of a Box: .float()).
         tensor = torch.as_tensor(np.asarray(x)).float()
         policy = self._policy
-        with torch.no_grad():
+        with torch.inference_mode():  # no autograd state at all (predict: no_grad; same bits)
             if isinstance(policy, ActorCriticPolicy) and self._mean_only:
                 # As ActorCriticPolicy.get_distribution does it.
                 features = BasePolicy.extract_features(

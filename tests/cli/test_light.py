@@ -91,6 +91,7 @@ def test_reading_commands_import_no_training_stack(finished_db: str) -> None:
         assert not roots & set(ALSO_UNNEEDED), (stage, sorted(roots & set(ALSO_UNNEEDED)))
 
 
+@pytest.mark.slow  # two plots in a fresh interpreter: 5 s
 def test_plot_imports_no_torch_sb3_ray_or_scipy(finished_db: str, tmp_path: Path) -> None:
     """`plot` loads matplotlib, and `--pareto` on held-out episodes the env adapters (gymnasium:
     their rate components make the features), but nothing that trains."""

@@ -283,7 +283,9 @@ READERS: list[tuple[list[str], Callable[[str], bool]]] = [
 ]
 
 
-@pytest.mark.parametrize(("command", "is_header"), READERS, ids=lambda c: str(c))
+@pytest.mark.parametrize(
+    ("command", "is_header"), READERS, ids=[" ".join(command) for command, _ in READERS]
+)
 def test_piped_tables_are_the_data_alone(
     finished: str, command: list[str], is_header: Callable[[str], bool]
 ) -> None:

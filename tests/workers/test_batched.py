@@ -49,7 +49,11 @@ def test_a_plain_batched_linear_would_round_otherwise() -> None:
     assert batched_width(24, 64, torch.float32, True) == 64  # no padding needed at this shape
 
 
-@pytest.fixture(scope="module", params=["ppo", "td3", "sac"])
+@pytest.fixture(
+    scope="module",
+    # TD3 and SAC squash their actions (predict unscales them); training them takes seconds.
+    params=["ppo", *(pytest.param(algo, marks=pytest.mark.slow) for algo in ("td3", "sac"))],
+)
 def cursor_model(request: pytest.FixtureRequest) -> bytes:
     # PPO on the cursor env normalises its observations (VecNormalize statistics in the model).
     spec = TrainSpec(env_id=CURSOR, weights={}, seed=3, timesteps=384, algo=request.param)

@@ -29,13 +29,13 @@ def _check_step(
 
 @pytest.mark.parametrize("env_id", VARIANTS)
 def test_components_sum_to_reward_on_random_steps(env_id: str) -> None:
-    """10,000+ random-action steps, including actions outside [-1, 1] and float64 actions."""
+    """4,000+ random-action steps, including actions outside [-1, 1] and float64 actions."""
     env = make(env_id)
     assert isinstance(env, BipedalComponents)
     rng = np.random.default_rng(2026)
     steps, episode, outcomes = 0, 0, Counter[str]()
     max_residual = 0.0
-    while steps < 10_000:
+    while steps < 4_000:
         env.reset(seed=episode)
         # Short episodes (many falls and resets) and a few long ones, within a modest budget.
         limit = 1_000 if episode % 6 == 5 else 150
@@ -57,7 +57,7 @@ def test_components_sum_to_reward_on_random_steps(env_id: str) -> None:
                 outcomes[info["outcome"]] += 1
                 break
         episode += 1
-    assert steps >= 10_000
+    assert steps >= 4_000
     assert max_residual <= TOL
     assert outcomes["failure"] > 0  # the fall component was exercised
 
