@@ -114,30 +114,26 @@ def row_exact_linear(
     x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None
 ) -> torch.Tensor:
     """``F.linear(x, weight, bias)`` for a 2-D `x` of n rows, each row rounded as a 1-row call."""
-    if x.dim() != 2 or x.shape[0] < 2:
-        return F.linear(x, weight, bias)
-    out, inp = weight.shape
-    width = batched_width(inp, out, weight.dtype, bias is not None)
-    if width is None:
-        return _per_row(x, weight, bias)
-    return _bmm_rows(x, _operands(*_padded(weight, bias, width), x.shape[0]), out)
+    return RowExactLinear(weight, bias)(x)
 
 
 class RowExactLinear(torch.nn.Module):
-    """An ``nn.Linear`` (its parameters, fixed) that computes each row of a batch with the bits
-    of a 1-row call: :func:`row_exact_linear`, with the padded weights made once and their
-    batched views once per batch size."""
+    """A linear layer (fixed parameters) that computes each row of a batch with the bits of a
+    1-row ``F.linear`` call, with the padded weights made once and their batched views once per
+    batch size. ``RowExactLinear.of(linear)`` stands in for an ``nn.Linear``."""
 
-    def __init__(self, linear: torch.nn.Linear) -> None:
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None) -> None:
         super().__init__()
-        weight = linear.weight.detach()
-        bias = None if linear.bias is None else linear.bias.detach()
         self.weight, self.bias = weight, bias
         out, inp = weight.shape
         self.out = out
-        self.width = batched_width(inp, out, weight.dtype, bias is not None)
-        self.wide = None if self.width is None else _padded(weight, bias, self.width)
+        width = batched_width(inp, out, weight.dtype, bias is not None)
+        self.wide = None if width is None else _padded(weight, bias, width)
         self._operands: dict[int, Operands] = {}
+
+    @classmethod
+    def of(cls, linear: torch.nn.Linear) -> RowExactLinear:
+        return cls(linear.weight.detach(), None if linear.bias is None else linear.bias.detach())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = x.shape[0]
@@ -157,7 +153,7 @@ def _row_exact_copy(policy: BasePolicy) -> BasePolicy:
     for module in list(copy.modules()):
         for name, child in list(module.named_children()):
             if type(child) is torch.nn.Linear:
-                setattr(module, name, RowExactLinear(child))
+                setattr(module, name, RowExactLinear.of(child))
     return copy
 
 

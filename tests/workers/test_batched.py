@@ -36,7 +36,7 @@ def test_each_row_of_a_batch_has_the_bits_of_a_one_row_linear(inp: int, out: int
     with torch.no_grad():
         layer.weight.copy_(weight)
         layer.bias.copy_(bias)
-    assert _bits(RowExactLinear(layer)(x)) == _bits(rows)
+    assert _bits(RowExactLinear.of(layer)(x)) == _bits(rows)
 
 
 def test_a_plain_batched_linear_would_round_otherwise() -> None:
