@@ -3,9 +3,8 @@
 
 Why this is not simply ``policy(batch)``: a float32 matrix product rounds differently with the
 number of rows. MKL computes a 1-row ``linear`` (what ``predict`` on one observation does) with
-another kernel than an n-row one, so a plain batched forward moves every action by an ulp or so
-(measured here: 14 of 15 batch sizes from 2 to 100 differ from the row-by-row actions, by up to
-4e-8), and an episode, being a chaotic function of its actions, diverges. Every stored episode
+another kernel than an n-row one, so a plain batched forward moves actions by an ulp or so, and
+an episode, being a chaotic function of its actions, diverges. Every stored episode
 would change, and reuse by job key would mix two evaluators' results.
 
 :class:`RowExactLinear` keeps the 1-row rounding: it stands in for each ``nn.Linear`` of a copy
