@@ -1,6 +1,6 @@
 """Readers under load: the synthetic job stream of bench_scale.py, with and without reader
 processes that poll the run being written, each `minsub-orch status RUN --json` and
-`minsub-orch sql QUERY` in turn, as fresh processes, for the whole run (tests/readers.py).
+`minsub-orch sql QUERY` in turn, as fresh processes, for the whole run (bench/readers.py).
 
 For each repeat, one run without readers and one with them, in alternating order, each on a
 fresh database (bench_scale's `one_run`). Per run it prints the drive's wall time, the reader
@@ -24,7 +24,6 @@ import argparse
 import os
 import shutil
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -34,12 +33,10 @@ from typing import Any, ClassVar
 import bench_scale
 import ray
 from bench_scale import Measured, Plan, one_run, prepare, print_header
+from readers import JOBS_QUERY, Readers, Reading
 
 from db.states import RunState
 from orchestrator.coordinator import Coordinator
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/readers.py
-from tests.readers import JOBS_QUERY, Readers, Reading
 
 
 class ReadCoordinator(Coordinator):

@@ -51,10 +51,11 @@ from db.engine import make_engine
 from db.open import open_writable
 from db.states import RunState
 from orchestrator.artifacts import read_artifact, write_artifact
-from orchestrator.config import ExperimentConfig, build_config
+from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
 from orchestrator.dispatcher import RayDispatcher, init_ray
-from workers.training import TaskOutcome
+from orchestrator.loading import build_config
+from workers.outcome import TaskOutcome
 
 
 def synthetic_config(*, candidates: int, task_seconds: float, iterations: int) -> ExperimentConfig:
@@ -109,17 +110,17 @@ class Timings:
     def wrap(self, runner: Any) -> None:
         """Time `runner`'s `_store` and `_start` (a reuse or a submission) per job, and each
         `run` (a stage)."""
-        start: Callable[..., tuple[str, bool]] = runner._start
+        start: Callable[..., bool] = runner._start
         store: Callable[[TaskOutcome], Any] = runner._store
         run: Callable[..., None] = runner.run
         self.seconds["_start"], self.seconds["_store"] = {}, {}
 
-        def timed_start(job_id: int, *args: Any) -> tuple[str, bool]:
+        def timed_start(job: Any, *args: Any) -> bool:
             began = time.perf_counter()
-            started = start(job_id, *args)
-            self.seconds["_start"][job_id] = time.perf_counter() - began
-            self.submitted[job_id] = time.time()
-            return started
+            reused = start(job, *args)
+            self.seconds["_start"][job.job_id] = time.perf_counter() - began
+            self.submitted[job.job_id] = time.time()
+            return reused
 
         def timed_store(outcome: TaskOutcome) -> Any:
             began = time.perf_counter()

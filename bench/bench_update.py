@@ -23,12 +23,13 @@ from sqlalchemy import select
 
 from db.engine import make_engine, session_scope
 from db.models import Iteration, Job, Model
-from db.repository import Member, add_episodes, add_pool_event, get_iteration, get_run
+from db.repository import add_episodes, add_pool_event, get_iteration, get_run
 from db.schema import upgrade
 from db.states import JobKind, JobState, ModelOrigin, PoolEventKind, RunState
-from orchestrator.config import build_config
+from db.values import Member
 from orchestrator.coordinator import Coordinator, create_run
-from orchestrator.jobs import episode_rows
+from orchestrator.loading import build_config
+from orchestrator.outcomes import episode_rows
 from workers.rollout import EpisodeRecord
 
 COMPONENTS = ("approach", "time", "effort", "precision", "out")

@@ -23,7 +23,7 @@ import workers  # noqa: F401  (the numeric pin, before stable-baselines3 loads t
 # isort: split
 from stable_baselines3.common.callbacks import CallbackList
 
-from orchestrator.config import build_config
+from orchestrator.loading import build_config
 from orchestrator.seeding import eval_seeds
 from workers.callbacks import EveryTimesteps
 from workers.models import dump_model

@@ -21,7 +21,8 @@ def config_show(
     set_: Annotated[list[str] | None, typer.Option("--set", help="key=value overrides.")] = None,
 ) -> None:
     """Print the effective config (preset, then file, then --set) as TOML."""
-    from orchestrator.config import config_to_toml, load_config, parse_sets
+    from orchestrator.config import config_to_toml
+    from orchestrator.loading import load_config, parse_sets
 
     with user_errors():
         experiment, based_on = load_config(
@@ -41,7 +42,7 @@ def config_validate(
 ) -> None:
     """Check a config file (with the overrides `launch` would get); exit 0 if it can be run, 2
     with the reason otherwise."""
-    from orchestrator.config import load_config, parse_sets
+    from orchestrator.loading import load_config, parse_sets
 
     with user_errors():
         experiment, _ = load_config(preset=preset, file=config, overrides=parse_sets(set_ or []))

@@ -13,7 +13,7 @@ import typer
 from cli.console import errors
 from db.defaults import DB_ENV, DEFAULT_DB_URL
 from orchestrator.artifacts import DEFAULT_STORAGE, STORAGE_ENV, STORAGE_SUFFIX
-from orchestrator.tracking import TRACKER_NAMES
+from orchestrator.tracker_names import TRACKER_NAMES
 
 BAD_INPUT = 2
 """The exit code of every error a user can cause (bad input, a missing run, a locked run)."""

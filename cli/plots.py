@@ -182,7 +182,7 @@ def pareto_figure(points: dict[str, Any]) -> Figure:
         raise ValueError(
             f"--pareto plots pairs of features: run {points['run']} has one ({features[0]})"
         )
-    learners, reference = points["learners"], points["reference"]
+    learners = points["learners"]
     if not learners:
         raise ValueError(f"run {points['run']} has no finished iteration to plot yet")
     pairs = list(combinations(features, 2))
@@ -196,41 +196,7 @@ def pareto_figure(points: dict[str, Any]) -> Figure:
     iterations = np.array([p["iteration"] for p in learners])
     colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, len(learners)))
     for ax, pair in zip(axes, pairs, strict=True):
-        ours = np.array([[p["features"][f] for f in pair] for p in learners])
-        theirs = np.array([[m["features"][f] for f in pair] for m in reference])
-        low, high = np.vstack([ours, theirs]).min(axis=0), np.vstack([ours, theirs]).max(axis=0)
-        pad = 0.1 * np.where(high > low, high - low, 1.0)
-        start = low - pad
-        corner = theirs.min(axis=0) + points["tol"]
-        ax.add_patch(
-            Rectangle(
-                tuple(start),
-                *(corner - start),
-                color="tab:green",
-                alpha=0.15,
-                lw=0,
-                zorder=0,
-                label=BEATS_R_LABEL,
-            )
-        )
-        ax.scatter(*theirs.T, marker="s", color="black", zorder=3, label=REFERENCE_LABEL)
-        for member, (x, y) in zip(reference, theirs, strict=True):
-            name = member["name"] or f"member {member['rank']}"
-            ax.annotate(name, (x, y), xytext=(4, -9), textcoords="offset points", fontsize=7)
-        ax.plot(*ours.T, "-", color="grey", lw=0.8, zorder=1)
-        ax.scatter(*ours.T, c=colours, zorder=4, label=LEARNER_LABEL)
-        for t, (x, y) in zip(iterations, ours, strict=True):
-            ax.annotate(f"t={t}", (x, y), xytext=(4, 4), textcoords="offset points", fontsize=7)
-        best = [i for i, p in enumerate(learners) if p["model"] == points["best_model"]]
-        if best:
-            ring = {"s": 180, "facecolors": "none", "edgecolors": "tab:red", "zorder": 5}
-            ax.scatter(*ours[best].T, **ring, label="result (best so far)")
-        ax.set_xlim(start[0], high[0] + pad[0])
-        ax.set_ylim(start[1], high[1] + pad[1])
-        ax.set_xlabel(f"{pair[0]}: {COST_AXIS}")
-        ax.set_ylabel(f"{pair[1]}: {COST_AXIS}")
-        ax.set_title(f"{pair[0]} against {pair[1]}", fontsize=10)
-        ax.grid(alpha=0.3)
+        _pareto_panel(ax, pair, points, iterations, colours)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(
@@ -239,3 +205,56 @@ def pareto_figure(points: dict[str, Any]) -> Figure:
     )
     fig.tight_layout(rect=(0.0, 0.07 / rows, 1.0, 1.0))
     return fig
+
+
+def _pareto_panel(
+    ax: Axes,
+    pair: tuple[str, str],
+    points: dict[str, Any],
+    iterations: np.ndarray,
+    colours: np.ndarray,
+) -> None:
+    """One pair of features of `pareto_figure`."""
+    learners, reference = points["learners"], points["reference"]
+    ours = np.array([[p["features"][f] for f in pair] for p in learners])
+    theirs = np.array([[m["features"][f] for f in pair] for m in reference])
+    low, high = np.vstack([ours, theirs]).min(axis=0), np.vstack([ours, theirs]).max(axis=0)
+    pad = 0.1 * np.where(high > low, high - low, 1.0)
+    start = low - pad
+    corner = theirs.min(axis=0) + points["tol"]
+    ax.add_patch(
+        Rectangle(
+            tuple(start),
+            *(corner - start),
+            color="tab:green",
+            alpha=0.15,
+            lw=0,
+            zorder=0,
+            label=BEATS_R_LABEL,
+        )
+    )
+    ax.scatter(
+        theirs[:, 0], theirs[:, 1], marker="s", color="black", zorder=3, label=REFERENCE_LABEL
+    )
+    for member, (x, y) in zip(reference, theirs, strict=True):
+        name = member["name"] or f"member {member['rank']}"
+        ax.annotate(name, (x, y), xytext=(4, -9), textcoords="offset points", fontsize=7)
+    ax.plot(ours[:, 0], ours[:, 1], "-", color="grey", lw=0.8, zorder=1)
+    ax.scatter(ours[:, 0], ours[:, 1], c=colours, zorder=4, label=LEARNER_LABEL)
+    for t, (x, y) in zip(iterations, ours, strict=True):
+        ax.annotate(f"t={t}", (x, y), xytext=(4, 4), textcoords="offset points", fontsize=7)
+    best = [i for i, p in enumerate(learners) if p["model"] == points["best_model"]]
+    if best:
+        ring: dict[str, Any] = {
+            "s": 180,
+            "facecolors": "none",
+            "edgecolors": "tab:red",
+            "zorder": 5,
+        }
+        ax.scatter(ours[best, 0], ours[best, 1], **ring, label="result (best so far)")
+    ax.set_xlim(start[0], high[0] + pad[0])
+    ax.set_ylim(start[1], high[1] + pad[1])
+    ax.set_xlabel(f"{pair[0]}: {COST_AXIS}")
+    ax.set_ylabel(f"{pair[1]}: {COST_AXIS}")
+    ax.set_title(f"{pair[0]} against {pair[1]}", fontsize=10)
+    ax.grid(alpha=0.3)

@@ -27,7 +27,7 @@ def status(
     per run, or one per iteration of the run."""
     from db.engine import session_scope
     from db.open import open_existing
-    from orchestrator.reports import result_text, run_status, runs_overview
+    from orchestrator.reports import run_status, runs_overview
 
     if as_json:
         if output not in (OutputFormat.TABLE, OutputFormat.JSON):
@@ -48,6 +48,13 @@ def status(
     if output == OutputFormat.CSV:
         print_rows(data["iterations"], output)
         return
+    _print_run(data)
+
+
+def _print_run(data: dict[str, Any]) -> None:
+    """One run's `status` as a header, its job counts and its iteration table."""
+    from orchestrator.reports import result_text
+
     # A run whose pool still trains has no best model: say so, not "best model None".
     best = "no best model" if data["best_model"] is None else f"best model {data['best_model']}"
     console.print(
@@ -62,6 +69,18 @@ def status(
     console.print(
         "jobs: " + ", ".join(f"{k} {v}" for k, v in sorted(data["jobs"].items())) + reused
     )
+    console.print(
+        "sel.: on the selection episodes that chose the learner; held-out: on report episodes "
+        "no decision reads (ALGORITHM.md 7.1). Per feature: w_t / alpha_t / |SV_k|"
+    )
+    print_table("iterations", _iteration_rows(data))
+    for env_id in data.get("extra_eval_envs", []):
+        print_table(f"on extra evaluation env {env_id}", _extra_env_rows(data, env_id))
+    if data["result"]:
+        console.print(result_text(data["result"]))
+
+
+def _iteration_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for it in data["iterations"]:
         row = {
@@ -78,15 +97,7 @@ def status(
             count = (it["support_counts"] or {}).get(f, "-")
             row[f] = f"{fmt(it['weights'][f])} / {fmt(it['alphas'][f])} / {count}"
         rows.append(row)
-    console.print(
-        "sel.: on the selection episodes that chose the learner; held-out: on report episodes "
-        "no decision reads (ALGORITHM.md 7.1). Per feature: w_t / alpha_t / |SV_k|"
-    )
-    print_table("iterations", rows)
-    for env_id in data.get("extra_eval_envs", []):
-        print_table(f"on extra evaluation env {env_id}", _extra_env_rows(data, env_id))
-    if data["result"]:
-        console.print(result_text(data["result"]))
+    return rows
 
 
 def _extra_env_rows(data: dict[str, Any], env_id: str) -> list[dict[str, Any]]:

@@ -108,11 +108,9 @@ def _drive(
     from sqlalchemy import exc
 
     from cli.console import RichReporter
-    from db.engine import session_scope
     from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
-    from orchestrator.reports import result_text, run_status, run_summary
     from orchestrator.tracking import Tracked, TrackedRun, check_trackers, open_trackers
 
     root = storage_root(storage, db=db)
@@ -146,6 +144,14 @@ def _drive(
             f"`{_resume_command(run_id, db, storage)}`",
             code=STORAGE_FAILED,
         )
+    _print_end(engine, run_id, state)
+
+
+def _print_end(engine: Engine, run_id: int, state: RunState) -> None:
+    """A driven run's result and one-line summary; exit 1 if it failed."""
+    from db.engine import session_scope
+    from orchestrator.reports import result_text, run_status, run_summary
+
     with session_scope(engine) as session:
         status = run_status(session, run_id)
     if state == RunState.FAILED:
@@ -225,8 +231,8 @@ def launch(
     from db.open import open_writable
     from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.cluster import check_address
-    from orchestrator.config import load_config, parse_sets
     from orchestrator.coordinator import create_run
+    from orchestrator.loading import load_config, parse_sets
     from orchestrator.tracking import check_trackers
 
     with user_errors():

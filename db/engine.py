@@ -210,7 +210,7 @@ def session_scope(engine: Engine) -> Iterator[Session]:
 def _connected(engine: Engine) -> Session:
     """A new session with its connection checked out (and pinged): on SQLite at once, on a
     server tried every second for up to `RECONNECT_FOR` seconds."""
-    # A plain Session: `sessionmaker` would make a Session subclass per call (0.5 ms a result).
+    # A plain Session: `sessionmaker` would make a Session subclass per call (docs/BENCHMARKS.md).
     factory = partial(Session, bind=engine, expire_on_commit=False)
     if engine.dialect.name == "sqlite":
         return factory()

@@ -45,8 +45,8 @@ class StoredEnum(TypeDecorator[E]):
     def __init__(self, enum: type[E], length: int = 20) -> None:
         super().__init__(length)
         self.enum = enum
-        # A dict lookup per cell: `enum(value)` costs 30 times as much, 0.7 ms per stored job
-        # (76 calls per job, profiled at 64 workers).
+        # A dict lookup per cell: `enum(value)` costs far more, 76 calls per stored job
+        # (docs/BENCHMARKS.md, the coordinator's profile at 64 workers).
         self._members: dict[str, E] = {member.value: member for member in enum}
 
     def _member(self, value: E | str) -> E:

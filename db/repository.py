@@ -41,6 +41,7 @@ from db.models import (
     utcnow,
 )
 from db.states import EpisodePurpose, JobKind, JobState, PoolEventKind
+from db.values import Member
 
 # numpy is imported where the episode tables are made: `status` and `pool` read no episodes and
 # need not load it (about 0.1 s of their start).
@@ -137,19 +138,6 @@ def reused_job_count(session: Session, run_id: int) -> int:
     """How many of the run's jobs took an earlier training instead of training."""
     query = select(func.count()).where(Job.run_id == run_id, Job.reused_job_id.is_not(None))
     return int(session.scalar(query) or 0)
-
-
-def finished_jobs(session: Session, training_keys: Collection[str]) -> dict[str, int]:
-    """Per key of `training_keys`, the first done job (of any run) with it whose model is
-    stored (the one it trained, or for a report job the one it evaluated); keys never done
-    here are left out. One query for a batch of submissions (`JobRunner`)."""
-    query = (
-        select(Job.training_key, func.min(Job.id))
-        .join(Model, Job.model_id == Model.id)
-        .where(Job.training_key.in_(list(training_keys)), Job.state == JobState.DONE)
-        .group_by(Job.training_key)
-    )
-    return {key: job_id for key, job_id in session.execute(query) if key is not None}
 
 
 def jobs_by_id(session: Session, job_ids: Collection[int]) -> list[Job]:
@@ -407,12 +395,6 @@ def _table(row: Mapping[Any, Any]) -> EpisodeTable:
     )
 
 
-@dataclass(frozen=True)
-class Member:
-    model_id: int
-    member_rank: int
-
-
 def pool_members(
     session: Session, run_id: int, *, after_iteration: int | None = None
 ) -> list[Member]:
@@ -478,7 +460,8 @@ def add_model_episodes(
 ) -> dict[EpisodeKey, EpisodeTable]:
     """Store the episodes of a model made in this transaction (it has none stored before), as
     `add_episodes` does; its `episode_arrays` are made from `rows` instead of read back (nothing
-    to merge: 4 ms a result, profiled). Returns them as `episodes_of` reads them back."""
+    to merge; docs/BENCHMARKS.md has the cost it saves). Returns them as `episodes_of` reads
+    them back."""
     _bulk_insert(session, Episode.__table__, rows)
     # Values as they read back: SQLite stores a real -0.0 as the integer 0 (x + 0.0 is x, but
     # 0.0 for -0.0; x + -0.0 is x), JSON a non-finite number as a null.

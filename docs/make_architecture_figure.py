@@ -119,20 +119,21 @@ def arrow(
 
 
 STEPS = (
-    "1  minsub-orch launch (cli.runs.launch): config.load_config, db.open.open_writable,\n"
+    "1  minsub-orch launch (cli.runs.launch): loading.load_config, db.open.open_writable,\n"
     "    coordinator.create_run (the runs row, the novices' jobs), then Coordinator.drive:\n"
-    "    repository.acquire_lock, _prepare, _next_stage (the stage's open jobs and the\n"
-    "    run's open report jobs)",
+    "    repository.acquire_lock, reopen what a stop left open, the next stage (its open\n"
+    "    jobs, the run's open report jobs)",
     "2  JobRunner.run(job_ids, background=reports): at most workers in flight; reports\n"
     "    take the free workers and may run on into the next stage",
-    "3  per job: _reuse an equal job (JobSpec.key), or _submit: JobSpec.from_json,\n"
-    "    RayDispatcher.submit (the parent, or the model a report evaluates: share)",
+    "3  per job (a TrackedJob, its JobSpec read once): OutcomeWriter.reuse an equal\n"
+    "    job (JobSpec.key), or RayDispatcher.submit (the parent, or the model a report\n"
+    "    evaluates: share)",
     "4  a Ray task: dispatcher.execute_job calls workers.training.run_job (train and\n"
     "    evaluate on selection seeds; a report only evaluates, on report seeds)",
     "5  a TaskOutcome (JobResult, or the error and its traceback) comes back from wait",
-    "6  JobRunner._store, one transaction: artifact, jobs, models, episodes rows\n"
+    "6  OutcomeWriter.store, one transaction: artifact, jobs, models, episodes rows\n"
     "    (a report: episodes with purpose = report for the model it evaluated, no model)",
-    "7  all settled: Coordinator._apply_update calls recording.read_update_inputs\n"
+    "7  all settled: the coordinator's update calls recording.read_update_inputs\n"
     "    (stored rows, FeatureStore's normalised selection features: UpdateInputs)",
     "8  decisions.plan_update (pure; minsub_core.minsub_update inside) returns an UpdatePlan",
     "9  recording.record_reports (report_* of earlier iterations, via results.compare), then\n"
@@ -140,7 +141,7 @@ STEPS = (
     "10 record_update: schedule_iteration (t + 1's row and jobs, new_jobs), the report job\n"
     "    of t's chosen learner (new_report_jobs; after the last t, the result's too); back to 2",
     "11 after the last iteration: the held-out reports stage (JobRunner.run on the open\n"
-    "    reports), then _finish_run: recording.record_result (runs.result, done)",
+    "    reports), then recording.record_result (runs.result, done; failed if a report failed)",
 )
 
 
@@ -184,7 +185,7 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         (
             (4, 42, 15, 8),
             "config.py · cluster.py",
-            "ExperimentConfig\nload_config, to_params()\ncheck_address (no Ray)",
+            "ExperimentConfig, to_params()\nloading.py: load_config\ncheck_address (no Ray)",
         ),
     ),
     (
@@ -192,8 +193,8 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         (
             (22, 42, 24, 8),
             "coordinator.py",
-            "create_run · Coordinator.drive:\nlock and heartbeat, _prepare;\n"
-            "stages: _finish_pool,\n_apply_update, _finish_run",
+            "create_run · Coordinator.drive:\nlock and heartbeat, resume;\n"
+            "stages: the pool, each\niteration, held-out reports",
         ),
     ),
     (
@@ -234,7 +235,7 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         (
             (22, 22, 20, 15),
             "jobs.py",
-            "JobRunner.run: reuse ·\nsubmit · store; reports\nin the background\n\n"
+            "JobRunner.run: schedules;\noutcomes.py writes: reuse,\nstart, store (db.lifecycle)\n\n"
             "new_jobs (trainings),\nnew_report_jobs\n(JobSpec to_json, key)\n\nDispatcher protocol",
         ),
     ),
@@ -287,8 +288,9 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         "module",
         (
             (37, 0, 17, 12.5),
-            "repository.py",
-            "every query and\nwrite (the caller's\nsession); the run\nlock; Member,\nEpisodeTable",
+            "lifecycle · repository",
+            "lifecycle.py: every\nstate change, legal\ntransitions as data;\n"
+            "the other queries and\nwrites; EpisodeTable",
         ),
     ),
     (
@@ -338,7 +340,7 @@ def draw(output: Path) -> None:
     arrow(ax, (22, 31), (19, 31), step=3, label_at=0.5, label_offset=(0, 1.6))
     arrow(ax, (8.5, 22), (8.5, 12.7), step=4, label="Ray task", label_at=0.45)
     arrow(ax, (15, 12.7), (15, 22), step=5, label="TaskOutcome", label_at=0.55)
-    arrow(ax, (36, 22), (42, 12.7), step=6, label="_store", label_at=0.5)
+    arrow(ax, (36, 22), (42, 12.7), step=6, label="store", label_at=0.5)
     arrow(ax, (45.5, 12.7), (51, 22), step=7, label="read", label_at=0.55)
     arrow(ax, (69, 31.5), (74, 31.5), step=8, label_at=0.5, label_offset=(0, 1.6))
     arrow(ax, (74, 27.5), (69, 27.5), label_at=0.5)
@@ -358,7 +360,7 @@ def draw(output: Path) -> None:
         (38, 42),
         (49, 37.2),
         step=11,
-        label="_finish_run",
+        label="the result",
         label_at=0.5,
         label_offset=(-1.4, -0.2),
     )

@@ -6,18 +6,18 @@ database and no Ray, so bad input is refused before anything is written.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from collections.abc import Sequence
 from importlib import resources
-from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from minsub_core import MinSubParams
 from orchestrator.seeding import eval_seeds, report_seeds
-from orchestrator.tracking import TrackerName
+from orchestrator.tracker_names import TrackerName
 
 PRESETS = ("smoke", "quick", "paper")
 DEFAULT_PRESET = "quick"
@@ -113,41 +113,39 @@ class PoolConfig(_Strict):
         return frozenset(i for i, k in enumerate(self.member_kinds()) if k in POLICY_KINDS)
 
 
-class MinSubConfig(_Strict):
-    """The constants of ALGORITHM.md section 4 (all in normalised feature units)."""
+_CORE = MinSubParams()
+"""The core's defaults, which `MinSubConfig`'s are (one place for each value)."""
 
-    lam: float = Field(default=0.01, ge=0)
+
+class MinSubConfig(_Strict):
+    """The constants of ALGORITHM.md section 4 (all in normalised feature units): the core's
+    options (`minsub_core.MinSubParams`, whose defaults these take) and the run's starting
+    point (`alpha0`, `w0`)."""
+
+    lam: float = Field(default=_CORE.lam, ge=0)
     """lambda, the L2 regulariser of alpha in J."""
-    alpha_min: float = Field(default=0.5, ge=0)
+    alpha_min: float = Field(default=_CORE.alpha_min, ge=0)
     """Floor of alpha; 0 lets the loop stall (ALGORITHM.md section 4)."""
-    alpha_max: float = Field(default=100.0, gt=0)
+    alpha_max: float = Field(default=_CORE.alpha_max, gt=0)
     """Ceiling of alpha."""
     alpha0: float = Field(default=1.0, gt=0)
     """alpha of every feature at iteration 0 (clipped into [alpha_min, alpha_max])."""
-    alpha_update: Literal["exact", "eg"] = "exact"
+    alpha_update: Literal["exact", "eg"] = _CORE.alpha_update
     """`exact`: the exact per-feature minimiser; `eg`: the proposal's exponentiated gradient."""
-    eta0: float = Field(default=0.5, ge=0)
+    eta0: float = Field(default=_CORE.eta0, ge=0)
     """Learning rate at iteration 0; eta_t = eta0 / sqrt(1 + t). 0 means no weight learning: w
     stays w0 (the control that separates learned weights from the selection among candidates;
     the `exact` alpha update still runs, `eg` freezes alpha too)."""
-    sv_cap: float = Field(default=1.0, gt=0, le=1)
+    sv_cap: float = Field(default=_CORE.sv_cap, gt=0, le=1)
     """Keep at most ceil(sv_cap * N) support vectors per feature (the proposal used 0.1)."""
-    dominance_tol: float = Field(default=0.01, ge=0)
+    dominance_tol: float = Field(default=_CORE.dominance_tol, ge=0)
     """Tolerance of gamma's weak dominance, in normalised units."""
     w0: dict[str, float] | None = None
     """Initial weights of the features; default 1 each (the environment's own reward)."""
 
     def to_params(self) -> MinSubParams:
         """The core's options (`minsub_core.MinSubParams`) from these constants."""
-        return MinSubParams(
-            lam=self.lam,
-            alpha_min=self.alpha_min,
-            alpha_max=self.alpha_max,
-            eta0=self.eta0,
-            sv_cap=self.sv_cap,
-            alpha_update=self.alpha_update,
-            dominance_tol=self.dominance_tol,
-        )
+        return MinSubParams(**{f.name: getattr(self, f.name) for f in dataclasses.fields(_CORE)})
 
     def initial_weights(self, features: Sequence[str]) -> dict[str, float]:
         """w_0 over `features`: `w0` when given, else 1 each."""
@@ -278,155 +276,11 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]
     return merged
 
 
-def nest_dotted(dotted: dict[str, Any]) -> dict[str, Any]:
-    """Dotted keys (`minsub.lam`) as nested tables (`{"minsub": {"lam": ...}}`), in key order."""
-    nested: dict[str, Any] = {}
-    for key, value in dotted.items():
-        node = nested
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                # `a=1` and `a.b=2` together: `a` cannot be both a value and a table.
-                raise ConfigError(f"{key!r}: {part!r} is set to a value, not a table")
-        node[leaf] = value
-    return nested
-
-
-def parse_sets(values: list[str]) -> dict[str, Any]:
-    """`--set a.b=value` pairs as nested overrides; values are TOML (`3`, `0.1`, `"x"`, `[1, 2]`),
-    and anything that is not TOML is taken as a string. A key given twice takes the last value."""
-    dotted: dict[str, Any] = {}
-    for item in values:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        dotted[key] = value
-    return nest_dotted(dotted)
-
-
 def preset_dict(name: str) -> dict[str, Any]:
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
     text = resources.files("orchestrator").joinpath("presets", f"{name}.toml").read_text()
     return tomllib.loads(text)
-
-
-def _format_validation_error(error: ValidationError) -> str:
-    first = error.errors()[0]
-    where = ".".join(str(part) for part in first["loc"]) or "config"
-    message = first["msg"]
-    if first["type"] == "extra_forbidden":
-        message = "unknown key"
-    more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
-    return f"invalid config: {where}: {message}{more}"
-
-
-def load_config(
-    *,
-    preset: str | None = None,
-    file: Path | None = None,
-    overrides: dict[str, Any] | None = None,
-) -> tuple[ExperimentConfig, str]:
-    """The config of preset, then file, then overrides (validated against the model and the
-    environment), and the name of the preset it builds on.
-
-    A file may name the preset it builds on (`preset = "smoke"`, as `config show` writes it);
-    `preset` here must then agree with it or be None; with neither, it is `DEFAULT_PRESET`.
-    Tables (`[minsub]`, `[pool]`, `hyperparams`, ...) merge key by key; lists and scalars are
-    replaced. The file is read once.
-    """
-    from_file: dict[str, Any] = {}
-    if file is not None:
-        if not file.is_file():
-            raise ConfigError(f"config file {str(file)!r} does not exist")
-        try:
-            from_file = tomllib.loads(file.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {str(file)!r} is not valid TOML: {exc}") from exc
-        based_on = from_file.pop("preset", None)
-        if based_on is not None and preset is not None and based_on != preset:
-            raise ConfigError(
-                f"config file {str(file)!r} builds on preset {based_on!r}, not {preset!r}: "
-                "leave out --preset or change the file's `preset`"
-            )
-        preset = preset or based_on
-    preset = preset or DEFAULT_PRESET
-    shipped = preset_dict(preset)
-    data = deep_merge(deep_merge(shipped, from_file), overrides or {})
-    try:
-        config = ExperimentConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(exc)) from None
-    # What `check_hyperparams` checks is a function of LEARNER_KEYS alone, and a test checks every
-    # preset's: a config that keeps its preset's need not import SB3 and torch (2 s of the 3.5 s
-    # `config show` took).
-    check_environment(config, learner=any(data.get(k) != shipped.get(k) for k in LEARNER_KEYS))
-    if config.pool.demonstrators:
-        from orchestrator.demonstrators import check_demonstrators
-
-        check_demonstrators(config)
-    return config, preset
-
-
-def build_config(
-    *,
-    preset: str | None = None,
-    file: Path | None = None,
-    overrides: dict[str, Any] | None = None,
-) -> ExperimentConfig:
-    """The config of `load_config`, without the name of its preset."""
-    return load_config(preset=preset, file=file, overrides=overrides)[0]
-
-
-def check_environment(config: ExperimentConfig, *, learner: bool = True) -> None:
-    """The env has an adapter, and every feature and weight names one of its components; with
-    `learner`, the learner accepts the hyperparameters too (`check_hyperparams`)."""
-    from workers.envs import adapter_for, check_features
-
-    try:
-        adapter = adapter_for(config.env_id)
-        for extra in config.extra_eval_envs:
-            adapter_for(extra)
-        check_features(config.env_id, resolved_features(config))
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-    components = set(adapter.components)
-    named = {
-        "fixed_weights": set(config.fixed_weights),
-        "minsub.w0": set(config.minsub.w0 or {}),
-        **{f"pool.novices[{n.name}].weights": set(n.weights) for n in config.pool.novices},
-    }
-    for where, keys in named.items():
-        unknown = sorted(keys - components)
-        if unknown:
-            raise ConfigError(
-                f"invalid config: {where}: unknown component {unknown[0]!r} of {config.env_id} "
-                f"(components: {', '.join(adapter.components)})"
-            )
-    if config.minsub.w0 is not None and set(config.minsub.w0) != set(resolved_features(config)):
-        raise ConfigError("invalid config: minsub.w0 must give a weight for every feature")
-    if learner:
-        check_hyperparams(config)
-
-
-LEARNER_KEYS = ("algo", "env_id", "hyperparams")
-"""The config keys `check_hyperparams` reads."""
-
-
-def check_hyperparams(config: ExperimentConfig) -> None:
-    """The learner accepts `hyperparams` on the env: known keys, valid values, plain JSON data
-    (what every job's spec checks again, here before anything is written)."""
-    from workers.hyperparams import check_overrides  # SB3's constructors name the known keys
-
-    try:
-        check_overrides(config.algo, config.env_id, config.hyperparams)
-    except ValueError as exc:
-        raise ConfigError(f"invalid config: {exc}") from None
 
 
 def resolved_features(config: ExperimentConfig) -> list[str]:

@@ -16,15 +16,18 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
-from sqlalchemy import Engine, select
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
+from db import lifecycle
 from db import repository as repo
 from db.engine import session_scope
-from db.models import Iteration, Job, Run
+from db.models import Iteration, Run
 from db.states import IterationState, JobKind, JobState, RunState
+from db.values import Member
 from orchestrator.artifacts import run_folder
 from orchestrator.artifacts import storage_root as default_storage_root
 from orchestrator.config import ExperimentConfig, resolved_features
@@ -33,6 +36,7 @@ from orchestrator.demonstrators import load_demonstrators, store_demonstrators
 from orchestrator.failpoints import failpoint
 from orchestrator.features import FeatureStore
 from orchestrator.jobs import Dispatcher, JobRunner, new_jobs, train_weights
+from orchestrator.outcomes import OutcomeWriter
 from orchestrator.progress import (
     IterationSummary,
     NullReporter,
@@ -95,9 +99,20 @@ def create_run(
         return run.id
 
 
+class StageKind(StrEnum):
+    """What a stage of a run is: a `JobRunner.run` call, then one transition transaction."""
+
+    POOL = "pool"
+    """the initial pool's jobs (novices, `sb3` demonstrators), then `_finish_pool`"""
+    ITERATION = "iteration"
+    """one iteration's candidates (open reports behind them), then `_apply_update`"""
+    HELD_OUT = "held_out"
+    """the reports still open after the last update, then `_finish_run`"""
+
+
 @dataclass(frozen=True)
 class Stage:
-    kind: JobKind
+    kind: StageKind
     iteration: int
     job_ids: tuple[int, ...]
     """the stage's jobs not yet settled, in slot order"""
@@ -138,19 +153,25 @@ class Coordinator:
             self._recorded_path = run.versions.get("numerics")
         self.numerics = numerics.path()
         self.params = self.config.minsub.to_params()
-        self.jobs = JobRunner(
+        writer = OutcomeWriter(
             engine,
             run_id=run_id,
+            config=self.config,
+            storage=self.storage,
+            features=self.features,
+            log=self.log,
+            warn=self.warn,
+            numerics=self.numerics,
+        )
+        self.jobs = JobRunner(
+            writer,
             config=self.config,
             storage=self.storage,
             tensorboard_dir=tensorboard_folder(self.storage) if tensorboard else None,
             dispatcher=dispatcher,
             reporter=self.reporter,
-            features=self.features,
             poll_interval=poll_interval,
             heartbeat=self._heartbeat,
-            log=self.log,
-            numerics=self.numerics,
         )
         self._dispatcher = dispatcher
         self._last_heartbeat = 0.0
@@ -164,7 +185,7 @@ class Coordinator:
             with session_scope(self.engine) as session:
                 self._prepare(session)
             if change := numerics.difference(self._recorded_path, self.numerics):
-                self.jobs.warn(
+                self.warn(
                     f"run {self.run_id} was created on another numeric path ({change}): what it "
                     "trains from now on may differ from an uninterrupted run's"
                 )
@@ -172,9 +193,9 @@ class Coordinator:
             while (stage := self._next_stage()) is not None:
                 self.jobs.run(stage.job_ids, background=stage.background)
                 with session_scope(self.engine) as session:
-                    if stage.kind == JobKind.POOL:
+                    if stage.kind == StageKind.POOL:
                         self._finish_pool(session)
-                    elif stage.kind == JobKind.CANDIDATE:
+                    elif stage.kind == StageKind.ITERATION:
                         self._apply_update(session, stage.iteration)
                     else:
                         self._finish_run(session)
@@ -192,6 +213,11 @@ class Coordinator:
         self.reporter.finished(state, result)
         return state
 
+    def warn(self, text: str) -> None:
+        """A warning for the run's log and for people (one line)."""
+        self.log.warning(text)
+        self.reporter.log(f"warning: {text}")
+
     def _updated(self) -> list[IterationSummary]:
         """The run's updated iterations, oldest first, as stored."""
         with session_scope(self.engine) as session:
@@ -206,17 +232,14 @@ class Coordinator:
         run = repo.get_run(session, self.run_id)
         if run.state == RunState.DONE:
             return
-        retry_failed = run.state == RunState.FAILED
-        for job in session.scalars(select(Job).where(Job.run_id == self.run_id)):
-            if job.state == JobState.RUNNING:
-                job.state = JobState.PENDING  # its attempt counts; it is submitted again
-            elif job.state == JobState.FAILED and retry_failed:
-                job.state, job.attempts = JobState.PENDING, 0
-        if retry_failed or run.state == RunState.INTERRUPTED:
-            run.state = RunState.RUNNING if run.scales else RunState.POOL_INIT
-            run.message = None
-        if run.state == RunState.CREATED:
-            run.state = RunState.POOL_INIT
+        # Its attempts count; each is submitted again.
+        lifecycle.reopen_running_jobs(session, self.run_id)
+        if run.state == RunState.FAILED:
+            lifecycle.retry_failed_jobs(session, self.run_id)
+        if run.state in (RunState.FAILED, RunState.INTERRUPTED):
+            lifecycle.set_run_state(run, RunState.RUNNING if run.scales else RunState.POOL_INIT)
+        elif run.state == RunState.CREATED:
+            lifecycle.set_run_state(run, RunState.POOL_INIT)
         self.log.info("run %s: driving from state %s", self.run_id, run.state)
 
     def _next_stage(self) -> Stage | None:
@@ -229,14 +252,14 @@ class Coordinator:
             reports = [j.id for j in repo.open_jobs(session, self.run_id, kind=JobKind.REPORT)]
             current = repo.last_iteration(session, self.run_id)
             if run.scales is None:
-                stage = Stage(JobKind.POOL, -1, self._open(session, JobKind.POOL, -1), ())
+                stage = Stage(StageKind.POOL, -1, self._open(session, JobKind.POOL, -1), ())
                 label = "pool initialisation"
             elif current is not None and current.state == IterationState.TRAINING:
                 jobs = self._open(session, JobKind.CANDIDATE, current.index)
-                stage = Stage(JobKind.CANDIDATE, current.index, jobs, tuple(reports))
+                stage = Stage(StageKind.ITERATION, current.index, jobs, tuple(reports))
                 label = f"iteration {current.index}"
             else:
-                stage = Stage(JobKind.REPORT, -1, tuple(reports), ())
+                stage = Stage(StageKind.HELD_OUT, -1, tuple(reports), ())
                 label = "held-out reports"
             self.reporter.stage(label, jobs=len(stage.job_ids) + len(stage.background))
             return stage
@@ -255,17 +278,17 @@ class Coordinator:
         """Ctrl-C: stop the tasks, leave every unfinished job pending for `resume`."""
         keys = self._dispatcher.cancel_all()
         with session_scope(self.engine) as session:
-            for job in repo.jobs_in_state(session, self.run_id, JobState.RUNNING):
-                job.state = JobState.PENDING
-                job.error = "interrupted (Ctrl-C); resubmitted on resume"
+            lifecycle.reopen_running_jobs(
+                session, self.run_id, error="interrupted (Ctrl-C); resubmitted on resume"
+            )
             run = repo.get_run(session, self.run_id)
             if run.state.is_active():
-                run.state = RunState.INTERRUPTED
+                lifecycle.set_run_state(run, RunState.INTERRUPTED, message=run.message)
         self.log.info("run %s interrupted; %d running job(s) left pending", self.run_id, len(keys))
 
     def _fail(self, session: Session, message: str) -> None:
         run = repo.get_run(session, self.run_id)
-        run.state, run.message = RunState.FAILED, message
+        lifecycle.set_run_state(run, RunState.FAILED, message=message)
         self.log.error("run %s failed: %s", self.run_id, message)
         self.reporter.log(f"run {self.run_id} failed: {message}")
 
@@ -287,7 +310,7 @@ class Coordinator:
         # and the demonstrators that came with their own episodes (no job).
         ranked = {j.slot: j.model_id for j in jobs if j.model_id is not None}
         ranked |= {d.rank: d.model_id for d in repo.demonstrators_of(session, self.run_id)}
-        members = [repo.Member(model_id, rank) for rank, model_id in sorted(ranked.items())]
+        members = [Member(model_id, rank) for rank, model_id in sorted(ranked.items())]
         raw = self.features.raw(session, [m.model_id for m in members])
         space = self.features.space
         plan = plan_pool(self.config, features=space.features, members=members, raw=raw)

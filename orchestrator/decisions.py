@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from db.repository import Member
 from db.states import PoolEventKind
+from db.values import Member
 from minsub_core import (
     IterationUpdate,
     MinSubParams,
@@ -37,7 +37,6 @@ from minsub_core import (
     subdominance,
 )
 from orchestrator.config import ExperimentConfig
-from orchestrator.features import demonstration_matrix
 
 FloatArray = NDArray[np.float64]
 
@@ -45,6 +44,33 @@ FloatArray = NDArray[np.float64]
 def by_feature(names: Sequence[str], vector: FloatArray) -> dict[str, float]:
     """A `(K,)` vector as {feature: value} (how the database keeps per-feature values)."""
     return {name: float(x) for name, x in zip(names, vector, strict=True)}
+
+
+def demonstration_matrix(
+    per_model: Mapping[int, FloatArray], members: Sequence[Member], *, mode: str
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """D (or R) in member order (ALGORITHM.md section 3).
+
+    `models`: one row per model, the mean of its episodes; `trajectories`: one row per episode.
+    Returns the matrix `(N, K)`, each row's owner as its member rank `(N,)` (what the member is,
+    never a row id: it breaks ties) and each row's seed index `(N,)` (-1 in models mode).
+    """
+    blocks, owners, seed_index = [], [], []
+    for member in sorted(members, key=lambda m: m.member_rank):
+        episodes = per_model[member.model_id]
+        if mode == "models":
+            blocks.append(episodes.mean(axis=0, keepdims=True))
+            owners.append(np.array([member.member_rank]))
+            seed_index.append(np.array([-1]))
+        else:
+            blocks.append(episodes)
+            owners.append(np.full(len(episodes), member.member_rank))
+            seed_index.append(np.arange(len(episodes)))
+    return (
+        np.concatenate(blocks),
+        np.concatenate(owners).astype(np.int64),
+        np.concatenate(seed_index).astype(np.int64),
+    )
 
 
 @dataclass(frozen=True)
@@ -266,20 +292,9 @@ def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubPa
     changes: tuple[PoolChange, ...] = ()
     if config.augmentation:
         changes = augmentation(inputs, config, learner_id=chosen.model_id, w_next=update.w_next)
-    best = inputs.incumbent
-    incumbent = None if best is None else (best.gamma, best.J, best.iteration)
-    gamma = chosen_dominance.gamma
-    if best is None or is_better((gamma, chosen_J, t), incumbent):
-        best = BestSoFar(t, chosen.model_id, gamma, chosen_J)
-    stop = should_stop(config, t, gamma, inputs.recent_gammas)
-    next_iteration = None
-    if not stop:
-        next_iteration = NextIteration(
-            t + 1,
-            by_feature(names, update.w_next),
-            by_feature(names, update.alpha_next),
-            chosen.model_id if config.warm_start else None,
-        )
+    best, stop, next_iteration = _what_follows(
+        inputs, config, chosen.model_id, chosen_dominance.gamma, chosen_J, update
+    )
     return UpdatePlan(
         t=t,
         features=names,
@@ -296,6 +311,32 @@ def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubPa
         stop=stop,
         next_iteration=next_iteration,
     )
+
+
+def _what_follows(
+    inputs: UpdateInputs,
+    config: ExperimentConfig,
+    chosen_id: int,
+    gamma: float,
+    chosen_J: float,
+    update: IterationUpdate,
+) -> tuple[BestSoFar, bool, NextIteration | None]:
+    """Best-so-far (section 5), the stop rule, and iteration t + 1 unless the run stops."""
+    t, names = inputs.t, inputs.features
+    best = inputs.incumbent
+    incumbent = None if best is None else (best.gamma, best.J, best.iteration)
+    if best is None or is_better((gamma, chosen_J, t), incumbent):
+        best = BestSoFar(t, chosen_id, gamma, chosen_J)
+    stop = should_stop(config, t, gamma, inputs.recent_gammas)
+    if stop:
+        return best, True, None
+    following = NextIteration(
+        t + 1,
+        by_feature(names, update.w_next),
+        by_feature(names, update.alpha_next),
+        chosen_id if config.warm_start else None,
+    )
+    return best, False, following
 
 
 def support_sets(

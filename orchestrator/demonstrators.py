@@ -25,7 +25,8 @@ from db.repository import add_episodes
 from db.states import EpisodePurpose, JobKind, ModelOrigin
 from orchestrator.artifacts import run_folder, write_artifact
 from orchestrator.config import ConfigError, DemonstratorConfig, ExperimentConfig, resolved_features
-from orchestrator.jobs import episode_rows, new_evaluation_jobs
+from orchestrator.jobs import new_evaluation_jobs
+from orchestrator.outcomes import episode_rows
 from orchestrator.seeding import eval_seeds
 from workers.demonstrators import (
     DemonstratorError,

@@ -145,7 +145,7 @@ class RayDispatcher:
         self._job = job
         init_ray(address=address, num_cpus=workers)
         # DEFAULT: never inherit a caller's placement group (a Tune trial's holds no training CPU).
-        # Built once: `.options` took 0.14 ms a call (profiled).
+        # Built once: `.options` per call showed in the coordinator's profile (docs/BENCHMARKS.md).
         self._execute = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(execute_job).options(
             scheduling_strategy="DEFAULT"
         )
@@ -194,7 +194,7 @@ class RayDispatcher:
         if not keys:
             return []
         self._board.forget.remote(keys)
-        try:  # one call for all: a call and a message per result took 1.2 ms a result (profiled)
+        try:  # one call for all, not a call and a message per result (the profile of BENCHMARKS.md)
             outcomes: list[TaskOutcome] = ray.get(ready)
         except ray.exceptions.RayError:
             return [_outcome(ref, key) for ref, key in zip(ready, keys, strict=True)]
@@ -202,8 +202,8 @@ class RayDispatcher:
 
     def progress(self) -> dict[int, tuple[int, int, float]]:
         """Timesteps of the running tasks as the board last answered, without waiting for it:
-        it is asked again once it has answered (waiting took 41 ms a poll, 1.2 ms per result, in
-        a profiled run at 64 workers on a loaded machine). Empty until its first answer and
+        it is asked again once it has answered (waiting for it was a large share of the
+        coordinator's time at 64 workers: docs/BENCHMARKS.md). Empty until its first answer and
         while it is unreachable: progress bars are a convenience, losing them must never stop
         or slow a run."""
         if self._asked is None:

@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from db import repository as repo
 from db.models import Model, Run
-from db.repository import EpisodeKey, EpisodeTable, Member
+from db.repository import EpisodeKey, EpisodeTable
 from db.states import EpisodePurpose
 from minsub_core import episode_features
 from orchestrator.config import ExperimentConfig
@@ -55,33 +55,6 @@ class FeatureSpace:
 
     def as_dict(self, vector: FloatArray) -> dict[str, float]:
         return {name: float(x) for name, x in zip(self.features, vector, strict=True)}
-
-
-def demonstration_matrix(
-    per_model: Mapping[int, FloatArray], members: Sequence[Member], *, mode: str
-) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
-    """D (or R) in member order (ALGORITHM.md section 3).
-
-    `models`: one row per model, the mean of its episodes; `trajectories`: one row per episode.
-    Returns the matrix `(N, K)`, each row's owner as its member rank `(N,)` (what the member is,
-    never a row id: it breaks ties) and each row's seed index `(N,)` (-1 in models mode).
-    """
-    blocks, owners, seed_index = [], [], []
-    for member in sorted(members, key=lambda m: m.member_rank):
-        episodes = per_model[member.model_id]
-        if mode == "models":
-            blocks.append(episodes.mean(axis=0, keepdims=True))
-            owners.append(np.array([member.member_rank]))
-            seed_index.append(np.array([-1]))
-        else:
-            blocks.append(episodes)
-            owners.append(np.full(len(episodes), member.member_rank))
-            seed_index.append(np.arange(len(episodes)))
-    return (
-        np.concatenate(blocks),
-        np.concatenate(owners).astype(np.int64),
-        np.concatenate(seed_index).astype(np.int64),
-    )
 
 
 class FeatureStore:

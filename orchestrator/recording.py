@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
+from db import lifecycle
 from db import repository as repo
 from db.models import Iteration, Job, Run
 from db.states import IterationState, JobKind, JobState, RunState
@@ -42,6 +43,7 @@ def schedule_iteration(
             alphas=nxt.alphas,
             eta=learning_rate(config.minsub.eta0, nxt.index),
             parent_model_id=nxt.parent_model_id,
+            state=IterationState.TRAINING,
         )
     )
     parent = None if nxt.parent_model_id is None else repo.get_model(session, nxt.parent_model_id)
@@ -95,7 +97,7 @@ def record_pool(
         models=evaluable,
         episodes=slice(0, config.final_report_episodes),
     )
-    run.state = RunState.RUNNING
+    lifecycle.set_run_state(run, RunState.RUNNING)
 
 
 def record_update(
@@ -103,28 +105,8 @@ def record_update(
 ) -> None:
     """Iteration t's update, metrics, support sets and pool changes; then iteration t + 1, or
     the run is done."""
-    update, names = plan.update, plan.features
-    it.state = IterationState.UPDATED
-    it.chosen_candidate = plan.chosen.slot
-    it.chosen_model_id = plan.chosen.model_id
-    it.learner_features = plan.by_feature(plan.learner)
-    it.subdominance = update.J
-    it.alphas_next = plan.by_feature(update.alpha_next)
-    it.weights_next = plan.by_feature(update.w_next)
-    it.support_counts = {f: int(c) for f, c in zip(names, update.sv_counts, strict=True)}
-    it.support_counts_next = {
-        f: int(c) for f, c in zip(names, update.support_next.sum(axis=0), strict=True)
-    }
-    own = plan.chosen_dominance
-    it.gamma, it.gamma_exact, it.gamma_strict = own.gamma, own.exact, own.strict
-    it.gamma_per_feature = plan.by_feature(own.per_feature)
-    it.chosen_subdominance = plan.chosen_J
-    it.mixture_gamma = update.gamma if config.combine == "mean" else None
-    it.return_mean = float(plan.returns.mean())
-    it.return_std = float(plan.returns.std())
-    it.return_iqm = plan.return_iqm
-    it.chosen_return = plan.chosen.return_mean
-    it.n_candidates_done = len(plan.returns)
+    lifecycle.mark_updated(it)
+    _write_metrics(it, config, plan)
     repo.add_support_sets(
         session,
         [
@@ -166,6 +148,31 @@ def record_update(
             episodes=rest,
             first_slot=after,
         )
+
+
+def _write_metrics(it: Iteration, config: ExperimentConfig, plan: UpdatePlan) -> None:
+    """The iteration row's learner, update and metric columns."""
+    update, names = plan.update, plan.features
+    it.chosen_candidate = plan.chosen.slot
+    it.chosen_model_id = plan.chosen.model_id
+    it.learner_features = plan.by_feature(plan.learner)
+    it.subdominance = update.J
+    it.alphas_next = plan.by_feature(update.alpha_next)
+    it.weights_next = plan.by_feature(update.w_next)
+    it.support_counts = {f: int(c) for f, c in zip(names, update.sv_counts, strict=True)}
+    it.support_counts_next = {
+        f: int(c) for f, c in zip(names, update.support_next.sum(axis=0), strict=True)
+    }
+    own = plan.chosen_dominance
+    it.gamma, it.gamma_exact, it.gamma_strict = own.gamma, own.exact, own.strict
+    it.gamma_per_feature = plan.by_feature(own.per_feature)
+    it.chosen_subdominance = plan.chosen_J
+    it.mixture_gamma = update.gamma if config.combine == "mean" else None
+    it.return_mean = float(plan.returns.mean())
+    it.return_std = float(plan.returns.std())
+    it.return_iqm = plan.return_iqm
+    it.chosen_return = plan.chosen.return_mean
+    it.n_candidates_done = len(plan.returns)
 
 
 def record_reports(
@@ -231,13 +238,13 @@ def record_result(
     ]
     if failed:
         # Resumable: `resume` retries failed jobs, then this stage runs again.
-        run.state = RunState.FAILED
-        run.message = (
+        message = (
             f"{len(failed)} report job(s) failed, so the run has no held-out result yet; see "
             f"`minsub-orch status {run.id}` and resume after fixing the cause"
         )
+        lifecycle.set_run_state(run, RunState.FAILED, message=message)
         return reported
-    run.state = RunState.DONE
+    lifecycle.set_run_state(run, RunState.DONE)
     best = next((it for it in run.iterations if it.chosen_model_id == run.best_model_id), None)
     if best is None or run.best_model_id is None:
         return reported

@@ -17,9 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from db.repository import Member
-from orchestrator.decisions import Dominance, by_feature
-from orchestrator.features import demonstration_matrix
+from db.values import Member
+from orchestrator.decisions import Dominance, by_feature, demonstration_matrix
 
 FloatArray = NDArray[np.float64]
 BOOTSTRAP_RESAMPLES = 10_000

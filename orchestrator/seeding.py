@@ -30,7 +30,7 @@ def derive_seed(run_seed: int, *path: int | str) -> int:
 @cache
 def eval_seeds(run_seed: int, episodes: int) -> tuple[int, ...]:
     """The M common selection seeds of a run (ALGORITHM.md section 2); derived once per
-    process (every job of a stage names them: 1,000 take 50 ms)."""
+    process (every job of a stage names them)."""
     return tuple(derive_seed(run_seed, "eval", m) for m in range(episodes))
 
 

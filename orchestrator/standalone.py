@@ -22,7 +22,7 @@ from orchestrator.artifacts import (
     written,
 )
 from orchestrator.demonstrators import NO_POLICY
-from orchestrator.jobs import episode_rows
+from orchestrator.outcomes import episode_rows
 from orchestrator.seeding import eval_seeds
 from workers.export import Exported, check_format, export_model
 from workers.render import render_frames, video_format, write_video

@@ -44,13 +44,8 @@ from sqlalchemy import Engine
 from db import repository as repo
 from db.engine import make_engine, session_scope
 from db.states import RunState
-from orchestrator.config import (
-    ConfigError,
-    ExperimentConfig,
-    build_config,
-    deep_merge,
-    nest_dotted,
-)
+from orchestrator.config import ConfigError, ExperimentConfig, deep_merge
+from orchestrator.loading import build_config, nest_dotted
 from orchestrator.progress import IterationSummary, NullReporter
 from orchestrator.reports import run_status, run_summary
 from orchestrator.tracking import (

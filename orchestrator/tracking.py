@@ -28,16 +28,14 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol, get_args
+from typing import TYPE_CHECKING, Any, Protocol
 
 from db.states import RunState
 from orchestrator.progress import IterationSummary, NullReporter, Reporter
+from orchestrator.tracker_names import TRACKER_NAMES, TrackerName
 
 if TYPE_CHECKING:
     from sqlalchemy import Engine
-
-TrackerName = Literal["tensorboard", "mlflow"]
-TRACKER_NAMES: tuple[str, ...] = get_args(TrackerName)
 
 
 def tensorboard_folder(run_folder: Path) -> Path:

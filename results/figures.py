@@ -401,9 +401,16 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     img.mkdir(parents=True, exist_ok=True)
-    written = []
-    runs = numbers["runs"]
+    made = [
+        _curves_figure(plt, numbers, img),
+        _per_seed_figure(plt, numbers, img),
+        _variance_figure(plt, numbers, img),
+    ]
+    return [path for path in made if path is not None]
 
+
+def _curves_figure(plt: Any, numbers: dict[str, Any], img: Path) -> Path:
+    runs = numbers["runs"]
     # Learning curves: per arm the IQM over seeds of each iteration's held-out return, its 95 %
     # bootstrap band, and each seed's own curve faintly.
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -441,8 +448,11 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         "held-out return of the iteration's learner",
         "BipedalWalker-v3: IQM over run seeds, 95 % band, each seed faint (20 episodes a point)",
     )
-    written.append(_save(fig, img / "results_curves.png"))
+    return _save(fig, img / "results_curves.png")
 
+
+def _per_seed_figure(plt: Any, numbers: dict[str, Any], img: Path) -> Path:
+    runs = numbers["runs"]
     # Per seed: the result's held-out gamma and return, and its Hardcore return, per arm.
     panels = (
         ("report_gamma", "held-out gamma of the result", None),
@@ -472,37 +482,39 @@ def plot_all(numbers: dict[str, Any], img: Path) -> list[Path]:
         ax.grid(alpha=0.3, axis="y")
     # Below the panels: six arms' entries would hide the bars.
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=len(arms))
-    written.append(_save(fig, img / "results_per_seed.png"))
+    return _save(fig, img / "results_per_seed.png")
 
+
+def _variance_figure(plt: Any, numbers: dict[str, Any], img: Path) -> Path | None:
     # Question 5: every MinSub candidate's selection return per iteration, and the chosen ones.
     variance = numbers["variance"]
-    if variance["points"]:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for points, s_label, shift, colours in (
-            (variance["points"], "S = 2", -0.15, ("tab:gray", "tab:blue")),
-            (variance["points_s4"], "S = 4", 0.15, ("tab:olive", "tab:brown")),
-        ):
-            for t, entry in sorted(points.items()):
-                for what, colour, offset in zip(
-                    ("candidates", "chosen"), colours, (-0.05, 0.05), strict=True
-                ):
-                    ys = entry[what]
-                    ax.scatter(
-                        [int(t) + shift + offset] * len(ys),
-                        ys,
-                        color=colour,
-                        s=14,
-                        alpha=0.7,
-                        label=f"{what}, {s_label}" if t == min(points) else None,
-                    )
-        _label(
-            ax,
-            "iteration",
-            "selection return (M episodes)",
-            "MinSub runs: single candidates against the chosen learner, all seeds",
-        )
-        written.append(_save(fig, img / "results_variance.png"))
-    return written
+    if not variance["points"]:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for points, s_label, shift, colours in (
+        (variance["points"], "S = 2", -0.15, ("tab:gray", "tab:blue")),
+        (variance["points_s4"], "S = 4", 0.15, ("tab:olive", "tab:brown")),
+    ):
+        for t, entry in sorted(points.items()):
+            for what, colour, offset in zip(
+                ("candidates", "chosen"), colours, (-0.05, 0.05), strict=True
+            ):
+                ys = entry[what]
+                ax.scatter(
+                    [int(t) + shift + offset] * len(ys),
+                    ys,
+                    color=colour,
+                    s=14,
+                    alpha=0.7,
+                    label=f"{what}, {s_label}" if t == min(points) else None,
+                )
+    _label(
+        ax,
+        "iteration",
+        "selection return (M episodes)",
+        "MinSub runs: single candidates against the chosen learner, all seeds",
+    )
+    return _save(fig, img / "results_variance.png")
 
 
 def _label(ax: Any, xlabel: str, ylabel: str, title: str) -> None:

@@ -22,8 +22,9 @@ from sqlalchemy import create_engine, select, text
 
 from db.engine import make_engine, resolve_url, session_scope
 from db.models import Iteration, Job, Model, PoolEvent, Run
-from orchestrator.config import ExperimentConfig, build_config, preset_dict
+from orchestrator.config import ExperimentConfig, preset_dict
 from orchestrator.dispatcher import TaskOutcome, execute_job
+from orchestrator.loading import build_config
 
 SMOKE_NOVICES = [
     {key: value for key, value in novice.items() if key != "timesteps"}

@@ -497,32 +497,37 @@ def read_features(path: Path, env_id: str, features: Sequence[str]) -> list[Epis
         if row["episode"] in seen:
             raise DemonstratorError(f"{label}: episode named twice")
         seen.add(row["episode"])
-        costs = {c: _number(row[c], label, c) for c in header if c in components}
-        length = steps
-        if row.get("length"):
-            value = _number(row["length"], label, "length")
-            if not value.is_integer() or not 1 <= value <= steps:
-                raise DemonstratorError(
-                    f"{label}: length must be an integer in [1, {steps}], got {row['length']!r}"
-                )
-            length = int(value)
-        outcome = row.get("outcome") or "time_limit"
-        if outcome not in OUTCOMES:
-            raise DemonstratorError(f"{label}: outcome must be one of {', '.join(OUTCOMES)}")
-        env_return = (
-            _number(row["return"], label, "return")
-            if row.get("return")
-            else 0.0 - math.fsum(costs.values())
-        )
-        records.append(
-            EpisodeRecord(
-                env_id=env_id,
-                seed=-1,
-                length=length,
-                env_return=env_return,
-                costs=costs,
-                outcome=outcome,
-                horizon=steps,
-            )
-        )
+        records.append(_feature_row(row, label, env_id, components, steps))
     return records
+
+
+def _feature_row(
+    row: dict[str, str], label: str, env_id: str, components: Sequence[str], steps: int
+) -> EpisodeRecord:
+    """One row of a cost table (`read_features`) as an episode."""
+    costs = {c: _number(row[c], label, c) for c in row if c in components}
+    length = steps
+    if row.get("length"):
+        value = _number(row["length"], label, "length")
+        if not value.is_integer() or not 1 <= value <= steps:
+            raise DemonstratorError(
+                f"{label}: length must be an integer in [1, {steps}], got {row['length']!r}"
+            )
+        length = int(value)
+    outcome = row.get("outcome") or "time_limit"
+    if outcome not in OUTCOMES:
+        raise DemonstratorError(f"{label}: outcome must be one of {', '.join(OUTCOMES)}")
+    env_return = (
+        _number(row["return"], label, "return")
+        if row.get("return")
+        else 0.0 - math.fsum(costs.values())
+    )
+    return EpisodeRecord(
+        env_id=env_id,
+        seed=-1,
+        length=length,
+        env_return=env_return,
+        costs=costs,
+        outcome=outcome,
+        horizon=steps,
+    )

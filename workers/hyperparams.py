@@ -190,7 +190,7 @@ DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 @functools.cache
 def allowed_keys(algo: str) -> frozenset[str]:
     """The hyperparameter names `algo` accepts: its SB3 constructor's, plus `EXTRA_KEYS` (read
-    once: every spec checks its overrides, and `inspect.signature` takes 0.1 ms a call)."""
+    once: every spec checks its overrides, and `inspect.signature` is slow: docs/BENCHMARKS.md)."""
     params = inspect.signature(ALGORITHMS[algo].__init__).parameters
     return frozenset(params) - _RESERVED | EXTRA_KEYS
 

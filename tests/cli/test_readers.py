@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 from sqlalchemy import Engine
 
+from bench.readers import JOBS_QUERY, Readers, Reading
 from db.engine import make_engine
 from db.schema import upgrade
 from db.states import RunState
 from orchestrator.coordinator import Coordinator, create_run
 from tests.orchestrator.scripted import ScriptedDispatcher
-from tests.readers import JOBS_QUERY, Readers, Reading
 from tests.support import tiny_config
 from workers.training import TaskOutcome
 

@@ -1,11 +1,12 @@
-"""The `url` fixture of the storage tests: a fresh database on every backend, SQLite always,
-PostgreSQL where `MINSUB_TEST_POSTGRES_URL` names a server (CI starts one)."""
+"""The `url` and `module_url` fixtures of the storage tests: a fresh database on every backend,
+SQLite always, PostgreSQL where `MINSUB_TEST_POSTGRES_URL` names a server (CI starts one)."""
 
 from __future__ import annotations
 
 import os
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -18,10 +19,11 @@ def _postgres_url() -> str | None:
     return os.environ.get("MINSUB_TEST_POSTGRES_URL")
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'contract.db'}"
+@contextmanager
+def _database(backend: str, folder: Path) -> Iterator[str]:
+    """The url of a fresh, empty database on `backend` (dropped afterwards on a server)."""
+    if backend == "sqlite":
+        yield f"sqlite:///{folder / 'contract.db'}"
         return
     base = _postgres_url()
     if not base:
@@ -34,3 +36,20 @@ def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     with admin.connect() as conn:
         conn.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
     admin.dispose()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A fresh database per test."""
+    with _database(request.param, tmp_path) as database:
+        yield database
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def module_url(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[str]:
+    """One database per backend for a whole module, for tests that each write rows of their
+    own (a server database takes half a second to create)."""
+    with _database(request.param, tmp_path_factory.mktemp("contract")) as database:
+        yield database

@@ -6,14 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.config import (
-    PRESETS,
-    ConfigError,
-    ExperimentConfig,
-    build_config,
-    check_hyperparams,
-    config_to_toml,
-)
+from orchestrator.config import PRESETS, ConfigError, ExperimentConfig, config_to_toml
+from orchestrator.loading import build_config, check_hyperparams
 from orchestrator.seeding import derive_seed, eval_seeds
 
 

@@ -22,7 +22,7 @@ from cli.common import STORAGE_FAILED
 from cli.console import console, errors
 from db.engine import make_engine, make_readonly_engine, session_scope
 from db.models import Demonstrator, Episode, Job, Model
-from db.repository import Member
+from db.values import Member
 from orchestrator.config import ConfigError, ExperimentConfig
 from orchestrator.decisions import plan_pool
 from orchestrator.seeding import eval_seeds, report_seeds

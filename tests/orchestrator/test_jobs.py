@@ -4,7 +4,6 @@ that start from it (or evaluate it) one after another."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ from db.repository import episodes_of, store_episode_arrays
 from db.schema import upgrade
 from db.states import JobKind, RunState
 from orchestrator import jobs as jobs_module
+from orchestrator import outcomes as outcomes_module
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
 from orchestrator.features import FeatureStore
@@ -49,25 +49,14 @@ def _arrays(url: str) -> dict[tuple[Any, ...], list[Any]]:
 def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    reads: list[str] = []  # the artifacts read to be shared, in turn
-    read, find = jobs_module.read_artifact, jobs_module.JobRunner._remakes
-    checking = False
+    reads: list[int] = []  # the models whose artifacts were read to be shared, in turn
+    artifact = outcomes_module.OutcomeWriter.artifact
 
-    def counted(path: Path, digest: str) -> bytes:
-        if not checking:
-            reads.append(str(path))
-        return read(path, digest)
+    def counted(self: outcomes_module.OutcomeWriter, model_id: int) -> bytes:
+        reads.append(model_id)
+        return artifact(self, model_id)
 
-    def remakes(self: jobs_module.JobRunner, job_ids: Sequence[int]) -> list[int]:
-        nonlocal checking
-        checking = True
-        try:
-            return find(self, job_ids)
-        finally:
-            checking = False
-
-    monkeypatch.setattr(jobs_module, "read_artifact", counted)
-    monkeypatch.setattr(jobs_module.JobRunner, "_remakes", remakes)
+    monkeypatch.setattr(outcomes_module.OutcomeWriter, "artifact", counted)
     # Reports in chunks (`REPORT_CHUNK`) added to models that have episodes already, and
     # warm-started candidates, more of them than workers.
     config = tiny_config(iterations=2, candidates=5, report_episodes=25, final_report_episodes=45)
@@ -91,7 +80,7 @@ def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
             table = episodes_of(session, [model.id], config.env_id)
             assert model.features == space.as_dict(space.normalised(table).mean(axis=0))
             assert model.return_mean == float(table.returns.mean())
-        made_by = {m.job_id: m.artifact_path for m in session.scalars(select(Model))}
+        made_by = {m.job_id: m.id for m in session.scalars(select(Model))}
     # A parent is read for the first of the jobs submitted one after another from it, only.
     parents = [made_by[s.parent_key] for s in dispatcher.submissions if s.parent_key is not None]
     assert reads == [p for i, p in enumerate(parents) if i == 0 or parents[i - 1] != p]

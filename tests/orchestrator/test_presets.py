@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from db.engine import make_engine, session_scope
-from orchestrator.config import build_config
+from orchestrator.loading import build_config
 from orchestrator.reports import run_status
 from tests.support import drive_inline
 

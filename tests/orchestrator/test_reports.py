@@ -12,8 +12,9 @@ from sqlalchemy import func, select
 from db.engine import make_engine, session_scope
 from db.models import Episode, Iteration, Job, Model, Run
 from orchestrator import config as config_mod
-from orchestrator.config import ConfigError, build_config
+from orchestrator.config import ConfigError
 from orchestrator.coordinator import Coordinator
+from orchestrator.loading import build_config
 from orchestrator.results import mean_ci95, rate_ci95
 from orchestrator.seeding import eval_seeds, report_seeds
 from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config

@@ -2,7 +2,7 @@
 --json` and `minsub-orch sql QUERY` in turn, as fresh processes, until told to stop, and record
 every invocation (tests/cli/test_readers.py, bench/bench_readers.py).
 
-A reader is this file run as a script (`python tests/readers.py URL RUN QUERY STOP`): it imports
+A reader is this file run as a script (`python bench/readers.py URL RUN QUERY STOP`): it imports
 nothing of the project, so that it costs what the commands cost. It writes one JSON line per
 invocation to its standard output and stops, between two commands, once the file STOP exists.
 """

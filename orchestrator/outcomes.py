@@ -1,0 +1,358 @@
+"""What happens to a job, written down: loaded for the runner, reused, submitted, its result
+stored, or its attempt failed. Each write is one transaction, and every state change goes
+through the storage contract (`db.lifecycle`); `orchestrator.jobs.JobRunner` decides when.
+
+A job is read from its row once, as a `TrackedJob` (its typed `JobSpec`, never the JSON dict),
+and the runner keeps that one record while the job is queued or in flight.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session
+
+from db import lifecycle
+from db import repository as repo
+from db.engine import session_scope
+from db.models import Job, Model, utcnow
+from db.states import EpisodePurpose, JobKind, JobState, ModelOrigin
+from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
+from orchestrator.config import ExperimentConfig
+from orchestrator.features import FeatureStore
+from orchestrator.seeding import report_seeds
+from workers.numerics import difference as numerics_difference
+from workers.outcome import TaskOutcome
+from workers.rollout import EpisodeRecord
+from workers.specs import JobSpec
+
+TRAINED_ORIGIN = {JobKind.POOL: ModelOrigin.POOL, JobKind.CANDIDATE: ModelOrigin.CANDIDATE}
+"""The origin of a model a training job of each kind makes."""
+
+
+@dataclass(frozen=True)
+class TrackedJob:
+    """One queued or in-flight job, as the runner knows it: read from its row once."""
+
+    job_id: int
+    kind: JobKind
+    slot: int
+    iteration: int
+    seed: int
+    spec: JobSpec
+    training_key: str | None
+    remake: bool
+    """it made its model already (it is done, or was, until this remake's attempt failed) and
+    trains again to remake the model's damaged artifact"""
+
+    @property
+    def evaluates(self) -> bool:
+        """It only evaluates its parent model (`JobSpec(train=None)`): a report, or an `sb3`
+        demonstrator's selection episodes; it trains nothing."""
+        return self.spec.train is None
+
+    @property
+    def purpose(self) -> EpisodePurpose:
+        return episode_purpose(self.kind)
+
+    @property
+    def label(self) -> str:
+        """How people see it in progress bars and messages."""
+        if self.kind == JobKind.POOL:
+            return f"{'demonstrator' if self.evaluates else 'novice'} {self.slot}"
+        if self.kind == JobKind.REPORT:
+            what = "pool" if self.iteration < 0 else f"t={self.iteration}"
+            return f"report ({what}): model {self.spec.parent_model_id} #{self.slot}"
+        return f"t={self.iteration} seed #{self.slot}"
+
+    @classmethod
+    def of(cls, job: Job) -> TrackedJob:
+        spec = JobSpec.from_json(job.spec)
+        return cls(
+            job_id=job.id,
+            kind=job.kind,
+            slot=job.slot,
+            iteration=job.iteration,
+            seed=job.seed,
+            spec=spec,
+            training_key=job.training_key,
+            remake=job.model_id is not None and spec.train is not None,
+        )
+
+
+class OutcomeWriter:
+    """Writes what happens to the jobs of one run (module docstring)."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        *,
+        run_id: int,
+        config: ExperimentConfig,
+        storage: Path,
+        features: FeatureStore,
+        log: logging.Logger,
+        warn: Callable[[str], None],
+        numerics: Mapping[str, str] | None = None,
+    ) -> None:
+        """`warn`: a one-line warning for the run's log and for people. `numerics`: this
+        process's numeric path (`workers.numerics.path`); a training reused from a run created
+        on another path is warned about, once per such run."""
+        self.engine = engine
+        self.run_id = run_id
+        self.config = config
+        self.storage = storage
+        self.features = features
+        self.log = log
+        self.warn = warn
+        self.numerics = numerics
+        self._paths_checked: set[int] = {run_id}  # runs whose numeric path was compared
+
+    def load(self, job_ids: Sequence[int]) -> tuple[list[TrackedJob], list[int]]:
+        """The jobs `job_ids`, and the done trainings that made the models they start from or
+        evaluate where the model's artifact is missing or does not match its hash: each of
+        those must train again first, which remakes the same artifact (`store`). Raises
+        `ArtifactDamagedError` for a damaged artifact that no training made (an `sb3`
+        demonstrator's)."""
+        remakes = []
+        with session_scope(self.engine) as session:
+            tracked = [TrackedJob.of(job) for job in repo.jobs_by_id(session, job_ids)]
+            parents = {t.spec.parent_model_id for t in tracked} - {None}
+            for model in (repo.get_model(session, m) for m in sorted(p for p in parents if p)):
+                try:
+                    read_artifact(Path(model.artifact_path), model.artifact_hash)
+                except ArtifactDamagedError as err:
+                    maker = None if model.job_id is None else repo.get_job(session, model.job_id)
+                    if maker is None or JobSpec.from_json(maker.spec).train is None:
+                        raise ArtifactDamagedError(
+                            f"{err}; no training remakes model {model.id}: restore the file, "
+                            "then resume"
+                        ) from None
+                    self.log.warning("%s; job %s trains again to remake it", err, maker.id)
+                    Path(model.artifact_path).unlink(missing_ok=True)
+                    remakes.append(maker.id)
+        return tracked, remakes
+
+    def reusable(self, keys: Collection[str]) -> dict[str, int]:
+        """Per training key, the first done job with it (`db.lifecycle.reusable_jobs`)."""
+        with session_scope(self.engine) as session:
+            return lifecycle.reusable_jobs(session, keys)
+
+    def artifact(self, model_id: int) -> bytes:
+        """Model `model_id`'s artifact, its hash checked."""
+        with session_scope(self.engine) as session:
+            model = repo.get_model(session, model_id)
+            return read_artifact(Path(model.artifact_path), model.artifact_hash)
+
+    def started(self, job: TrackedJob, task_id: str) -> None:
+        with session_scope(self.engine) as session:
+            lifecycle.start_job(repo.get_job(session, job.job_id), task_id=task_id)
+
+    def reuse(self, job: TrackedJob, done_id: int) -> bool:
+        """Store what job `done_id` (done before, in this or another run, with the same
+        training key) produced, as `job`'s: a training's model and selection episodes, an
+        evaluation's episodes. False (it must run) when a training's artifact is gone or
+        damaged."""
+        with session_scope(self.engine) as session:
+            row, done = repo.get_job(session, job.job_id), repo.get_job(session, done_id)
+            if done.model_id is None:
+                raise repo.StoredStateError(f"job {done.id} is done without a model")
+            self._check_path(session, done)
+            model_done = repo.get_model(session, done.model_id)
+            if job.evaluates:
+                target = repo.get_model(session, _parent_id(job))
+                copies = repo.episode_copies(
+                    session, model_done.id, target.id, purpose=episode_purpose(done.kind),
+                    seeds=job.spec.eval_seeds,
+                )  # fmt: skip
+                repo.add_episodes(session, [{**row, "purpose": job.purpose} for row in copies])
+                self._settle(session, row, job, target, reused_job_id=done.id)
+            else:
+                try:
+                    data = read_artifact(Path(model_done.artifact_path), model_done.artifact_hash)
+                except ArtifactDamagedError as err:  # gone, or no longer matching its hash
+                    self.log.warning("job %s trains: its earlier artifact: %s", job.job_id, err)
+                    return False
+                path = write_artifact(self.storage, data, model_done.artifact_hash)
+                model = self._add_model(
+                    session, job, timesteps=model_done.timesteps, digest=model_done.artifact_hash,
+                    path=path,
+                )  # fmt: skip
+                copies = repo.episode_copies(
+                    session, model_done.id, model.id, purpose=EpisodePurpose.SELECTION
+                )
+                written = repo.add_model_episodes(session, copies)
+                self._settle(session, row, job, model, written, reused_job_id=done.id)
+        self.log.info("job %s reused job %s", job.job_id, done_id)
+        return True
+
+    def store(self, job: TrackedJob, outcome: TaskOutcome) -> JobState:
+        """Store one task's outcome in one transaction; returns the job's new state (`done`,
+        `pending` for a retry, or `failed`)."""
+        result = outcome.result
+        path = None
+        if result is not None and result.model is not None and result.model_hash is not None:
+            path = write_artifact(self.storage, result.model, result.model_hash)
+        with session_scope(self.engine) as session:
+            row = repo.get_job(session, outcome.key)
+            row.host, row.node_id = outcome.host, outcome.node_id
+            row.finished_at = utcnow()
+            row.worker_started_at = _utc(outcome.started_at)
+            row.worker_finished_at = _utc(outcome.finished_at)
+            if result is None:
+                self.log.warning(
+                    "job %s attempt %s failed: %s", row.id, row.attempts, outcome.error
+                )
+                return lifecycle.fail_attempt(
+                    row,
+                    error=outcome.error,
+                    traceback=outcome.traceback,
+                    log_tail=outcome.log_tail,
+                    max_attempts=self.config.max_attempts,
+                )
+            row.train_seconds, row.eval_seconds = result.train_seconds, result.eval_seconds
+            row.resumed_from = result.resumed_from
+            if job.evaluates:
+                evaluated = repo.get_model(session, _parent_id(job))
+                rows = episode_rows(evaluated.id, result.episodes, self._seeds(job), job.purpose)
+                repo.add_episodes(session, rows)
+                self._settle(session, row, job, evaluated)
+                return row.state
+            if path is None or result.model_hash is None:
+                raise repo.StoredStateError(f"job {row.id}: a training returned no model")
+            if job.remake:
+                made = repo.get_model(session, _made_id(row))
+                return self._remade(row, made, result.model_hash, path)
+            model = self._add_model(
+                session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
+            )
+            rows = episode_rows(model.id, result.episodes, job.spec.eval_seeds)
+            self._settle(session, row, job, model, repo.add_model_episodes(session, rows))
+            return row.state
+
+    def _seeds(self, job: TrackedJob) -> Sequence[int]:
+        """The seeds an evaluation's episodes are numbered on: the run's report seeds for a
+        report, the job's own (the run's selection seeds) otherwise."""
+        if job.purpose == EpisodePurpose.REPORT:
+            return report_seeds(self.config.seed, self.config.final_report_episodes)
+        return job.spec.eval_seeds
+
+    def _check_path(self, session: Session, done: Job) -> None:
+        """Warn, once per run, when `done` comes from a run created on another numeric path."""
+        if self.numerics is None or done.run_id in self._paths_checked:
+            return
+        self._paths_checked.add(done.run_id)
+        recorded = repo.get_run(session, done.run_id).versions.get("numerics")
+        if change := numerics_difference(recorded, self.numerics):
+            self.warn(
+                f"run {self.run_id} reuses trainings of run {done.run_id}, which was created on "
+                f"another numeric path ({change})"
+            )
+
+    def _remade(self, row: Job, model: Model, digest: str, path: Path) -> JobState:
+        """A done job trained again has remade its model's artifact at `path`, if it made the
+        same model: the job is done again, its model and episodes as they were."""
+        if digest != model.artifact_hash:
+            raise ArtifactDamagedError(
+                f"job {row.id} trained again made model hash {digest[:12]}, not model "
+                f"{model.id}'s {model.artifact_hash[:12]} (another software stack?): restore "
+                f"{model.artifact_path}, then resume"
+            )
+        model.artifact_path = str(path)
+        lifecycle.settle_job(row, model_id=model.id)
+        return row.state
+
+    def _add_model(
+        self, session: Session, job: TrackedJob, *, timesteps: int, digest: str, path: Path
+    ) -> Model:
+        train = job.spec.train
+        if train is None:
+            raise repo.StoredStateError(f"job {job.job_id} trains nothing: it makes no model")
+        model = Model(
+            run_id=self.run_id,
+            job_id=job.job_id,
+            origin=TRAINED_ORIGIN[job.kind],
+            parent_id=job.spec.parent_model_id,
+            algo=train.algo,
+            env_id=train.env_id,
+            weights=dict(train.weights),
+            seed=job.seed,
+            timesteps=timesteps,
+            artifact_hash=digest,
+            artifact_path=str(path),
+        )
+        session.add(model)
+        session.flush()
+        return model
+
+    def _settle(
+        self,
+        session: Session,
+        row: Job,
+        job: TrackedJob,
+        model: Model,
+        written: Mapping[repo.EpisodeKey, repo.EpisodeTable] | None = None,
+        *,
+        reused_job_id: int | None = None,
+    ) -> None:
+        """The job is done with `model` (the one it trained, or the one it evaluated), whose
+        episodes are stored (`written`: those of a new model, as written); a report changes no
+        model's description."""
+        if self.features.space.scales is not None and job.kind != JobKind.REPORT:
+            self.features.describe(session, model, written)
+        lifecycle.settle_job(row, model_id=model.id, reused_job_id=reused_job_id)
+
+
+def episode_purpose(kind: JobKind) -> EpisodePurpose:
+    """Which episodes a job of `kind` yields: a report's are held out, any other's are the
+    selection episodes every decision reads."""
+    return EpisodePurpose.REPORT if kind == JobKind.REPORT else EpisodePurpose.SELECTION
+
+
+def _made_id(row: Job) -> int:
+    if row.model_id is None:
+        raise repo.StoredStateError(f"job {row.id} is done without a model")
+    return row.model_id
+
+
+def _parent_id(job: TrackedJob) -> int:
+    if job.spec.parent_model_id is None:
+        raise repo.StoredStateError(f"job {job.job_id} evaluates no model")
+    return job.spec.parent_model_id
+
+
+def episode_rows(
+    model_id: int,
+    episodes: Sequence[EpisodeRecord],
+    seeds: Sequence[int],
+    purpose: EpisodePurpose = EpisodePurpose.SELECTION,
+) -> list[dict[str, Any]]:
+    """Episode rows of a model; `seed_index` is the seed's position in `seeds` (the run's
+    selection seeds, or its report seeds)."""
+    index = {seed: i for i, seed in enumerate(seeds)}
+    return [
+        {
+            "model_id": model_id,
+            "purpose": purpose,
+            "env_id": e.env_id,
+            "seed": e.seed,
+            "seed_index": index.get(e.seed, -1),
+            "length": e.length,
+            "horizon": e.horizon,
+            "env_return": e.env_return,
+            "outcome": e.outcome,
+            "costs": dict(e.costs),
+        }
+        for e in episodes
+    ]
+
+
+def _utc(epoch: float) -> datetime:
+    """A worker's epoch seconds as the naive UTC the database holds (`db.models.utcnow`)."""
+    return datetime.fromtimestamp(epoch, UTC).replace(tzinfo=None)

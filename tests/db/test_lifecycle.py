@@ -1,0 +1,314 @@
+"""The storage contract of the job and run lifecycles (`db.lifecycle`), on every backend: each
+legal transition is written and read back, each other one raises `IllegalTransitionError` and
+changes nothing (the `module_url` fixture is in conftest.py: SQLite always, PostgreSQL where
+`MINSUB_TEST_POSTGRES_URL` names a server)."""
+
+from __future__ import annotations
+
+import itertools
+import uuid
+from collections.abc import Callable, Iterator
+
+import pytest
+from sqlalchemy import Engine, update
+from sqlalchemy.orm import Session
+
+from db import lifecycle
+from db.engine import make_engine, session_scope
+from db.lifecycle import JOB_TRANSITIONS, RUN_TRANSITIONS, IllegalTransitionError, NewJob
+from db.models import Job, Model, Run
+from db.repository import StoredStateError
+from db.schema import upgrade
+from db.states import JobKind, JobState, ModelOrigin, RunState
+
+MAX_ATTEMPTS = 3
+
+
+@pytest.fixture(scope="module")
+def engine(module_url: str) -> Iterator[Engine]:
+    """One database per backend for the module: each test writes a run and jobs of its own."""
+    engine = make_engine(module_url)
+    upgrade(engine)
+    yield engine
+    engine.dispose()
+
+
+def _run(session: Session, state: RunState = RunState.RUNNING) -> Run:
+    run = Run(config={}, seed=0, env_id="x", features=["a"], versions={}, state=state)
+    session.add(run)
+    session.flush()
+    return run
+
+
+def _model(session: Session, run: Run, job: Job | None = None) -> Model:
+    model = Model(
+        run_id=run.id,
+        job_id=None if job is None else job.id,
+        origin=ModelOrigin.CANDIDATE,
+        algo="ppo",
+        env_id="x",
+        weights={},
+        seed=0,
+        timesteps=1,
+        artifact_hash="0" * 64,
+        artifact_path="/nowhere",
+    )
+    session.add(model)
+    session.flush()
+    return model
+
+
+def _jobs(session: Session, run: Run, keys: list[str], iteration: int = 0) -> list[Job]:
+    jobs = [NewJob(slot, 100 + slot, {"k": key}, key) for slot, key in enumerate(keys)]
+    return lifecycle.add_jobs(
+        session, run.id, kind=JobKind.CANDIDATE, iteration=iteration, jobs=jobs
+    )
+
+
+def _put(engine: Engine, job_id: int, state: JobState, *, attempts: int = 1) -> None:
+    """Put a job in `state` behind the contract's back, as a stored row would be (a done one
+    with a model of its own)."""
+    with session_scope(engine) as session:
+        job = session.get(Job, job_id)
+        assert job is not None
+        run = session.get(Run, job.run_id)
+        assert run is not None
+        made = _model(session, run, job).id if state == JobState.DONE else None
+        session.execute(
+            update(Job)
+            .where(Job.id == job_id)
+            .values(state=state, attempts=attempts, model_id=made)
+        )
+
+
+def _stored(engine: Engine, job_id: int) -> Job:
+    with session_scope(engine) as session:
+        job = session.get(Job, job_id)
+        assert job is not None
+        return job
+
+
+def _aim(target: JobState, model_id: int) -> Callable[[Job], object]:
+    """The contract's move that takes a job to `target`."""
+    if target == JobState.RUNNING:
+        return lambda job: lifecycle.start_job(job, task_id="task")
+    if target == JobState.DONE:
+        return lambda job: lifecycle.settle_job(
+            job, model_id=job.model_id or model_id, reused_job_id=None
+        )
+    if target == JobState.FAILED:
+        return lambda job: lifecycle.fail_attempt(
+            job, error="e", traceback="tb", log_tail=None, max_attempts=0
+        )
+    return lambda job: lifecycle.fail_attempt(
+        job, error="e", traceback="tb", log_tail=None, max_attempts=99
+    )
+
+
+def _one_job(engine: Engine) -> tuple[int, int]:
+    with session_scope(engine) as session:
+        run = _run(session)
+        (job,) = _jobs(session, run, ["key"])
+        return job.id, _model(session, run).id
+
+
+def test_add_jobs_writes_pending_jobs_with_their_keys(engine: Engine) -> None:
+    with session_scope(engine) as session:
+        run = _run(session)
+        jobs = _jobs(session, run, ["a", "b"], iteration=2)
+        ids = [j.id for j in jobs]
+    stored = [_stored(engine, i) for i in ids]
+    assert [(j.state, j.attempts, j.slot, j.iteration) for j in stored] == [
+        (JobState.PENDING, 0, 0, 2),
+        (JobState.PENDING, 0, 1, 2),
+    ]
+    assert [j.training_key for j in stored] == ["a", "b"]
+    assert stored[1].spec == {"k": "b"} and stored[1].seed == 101
+
+
+LEGAL_JOB_MOVES = sorted((a, b) for a, targets in JOB_TRANSITIONS.items() for b in targets)
+
+
+@pytest.mark.parametrize(("current", "target"), LEGAL_JOB_MOVES)
+def test_each_legal_job_transition_is_stored(
+    engine: Engine, current: JobState, target: JobState
+) -> None:
+    job_id, model_id = _one_job(engine)
+    _put(engine, job_id, current)
+    with session_scope(engine) as session:
+        job = session.get(Job, job_id)
+        assert job is not None
+        if (current, target) == (JobState.PENDING, JobState.DONE):  # only a reuse does it
+            lifecycle.settle_job(job, model_id=model_id, reused_job_id=7)
+        elif (current, target) == (JobState.FAILED, JobState.PENDING):
+            assert lifecycle.retry_failed_jobs(session, job.run_id) == [job]
+        else:
+            _aim(target, model_id)(job)
+    stored = _stored(engine, job_id)
+    assert stored.state == target
+    if target == JobState.RUNNING:
+        assert stored.attempts == 2 and stored.ray_task_id == "task"
+    if target == JobState.DONE:
+        assert stored.model_id is not None and stored.error is None
+    if (current, target) == (JobState.PENDING, JobState.DONE):
+        assert stored.reused_job_id == 7 and stored.train_seconds == 0.0
+    if (current, target) == (JobState.FAILED, JobState.PENDING):
+        assert stored.attempts == 0
+
+
+ILLEGAL_JOB_MOVES = [
+    (a, b) for a, b in itertools.product(JobState, JobState) if b not in JOB_TRANSITIONS[a]
+] + [(JobState.PENDING, JobState.DONE)]  # settled without a reuse: it never ran
+
+
+@pytest.mark.parametrize(("current", "target"), ILLEGAL_JOB_MOVES)
+def test_each_illegal_job_transition_raises_and_changes_nothing(
+    engine: Engine, current: JobState, target: JobState
+) -> None:
+    job_id, model_id = _one_job(engine)
+    _put(engine, job_id, current)
+    before = _stored(engine, job_id)
+    with pytest.raises(IllegalTransitionError) as raised, session_scope(engine) as session:
+        job = session.get(Job, job_id)
+        assert job is not None
+        _aim(target, model_id)(job)
+    assert (raised.value.current, raised.value.target) == (current, target)
+    after = _stored(engine, job_id)
+    assert (after.state, after.attempts, after.error) == (before.state, before.attempts, None)
+
+
+def test_a_failed_attempt_is_retried_until_the_attempts_are_spent(engine: Engine) -> None:
+    job_id, model_id = _one_job(engine)
+    states = []
+    for _ in range(MAX_ATTEMPTS):
+        with session_scope(engine) as session:
+            job = session.get(Job, job_id)
+            assert job is not None
+            lifecycle.start_job(job, task_id="t")
+            states.append(
+                lifecycle.fail_attempt(
+                    job, error="boom", traceback="tb", log_tail="tail", max_attempts=MAX_ATTEMPTS
+                )
+            )
+    assert states == [JobState.PENDING, JobState.PENDING, JobState.FAILED]
+    stored = _stored(engine, job_id)
+    assert (stored.attempts, stored.error, stored.traceback, stored.log_tail) == (
+        MAX_ATTEMPTS,
+        "boom",
+        "tb",
+        "tail",
+    )
+    with session_scope(engine) as session:  # resume retries it; then it succeeds
+        (job,) = lifecycle.retry_failed_jobs(session, stored.run_id)
+        lifecycle.start_job(job, task_id="t")
+        lifecycle.settle_job(job, model_id=model_id)
+    stored = _stored(engine, job_id)
+    assert (stored.state, stored.attempts, stored.error, stored.traceback) == (
+        JobState.DONE,
+        1,
+        None,
+        None,
+    )
+
+
+def test_a_remake_keeps_the_model_it_made(engine: Engine) -> None:
+    job_id, model_id = _one_job(engine)
+    _put(engine, job_id, JobState.DONE)
+    made = _stored(engine, job_id).model_id
+    with session_scope(engine) as session:
+        job = session.get(Job, job_id)
+        assert job is not None
+        lifecycle.start_job(job, task_id="again")
+        assert job.model_id == made
+        with pytest.raises(StoredStateError, match="made model"):
+            lifecycle.settle_job(job, model_id=model_id)  # another model: refused
+        lifecycle.settle_job(job, model_id=made or 0)
+    assert _stored(engine, job_id).state == JobState.DONE
+
+
+def test_reopen_running_jobs_touches_only_the_runs_running_jobs(engine: Engine) -> None:
+    with session_scope(engine) as session:
+        run, other = _run(session), _run(session)
+        ids = [j.id for j in _jobs(session, run, ["a", "b", "c"])]
+        (elsewhere,) = [j.id for j in _jobs(session, other, ["d"])]
+    for job_id in (ids[0], ids[1], elsewhere):
+        _put(engine, job_id, JobState.RUNNING)
+    with session_scope(engine) as session:
+        reopened = lifecycle.reopen_running_jobs(session, run.id, error="stopped")
+        assert sorted(j.id for j in reopened) == ids[:2]
+    states = [(_stored(engine, i).state, _stored(engine, i).error) for i in (*ids, elsewhere)]
+    assert states == [
+        (JobState.PENDING, "stopped"),
+        (JobState.PENDING, "stopped"),
+        (JobState.PENDING, None),
+        (JobState.RUNNING, None),
+    ]
+
+
+def test_reusable_jobs_are_the_first_done_ones_with_a_model(engine: Engine) -> None:
+    with session_scope(engine) as session:
+        run = _run(session)
+        k, p, f, b = (f"{uuid.uuid4().hex}-{name}" for name in "kpfb")  # keys of this test
+        first, second, _pending = _jobs(session, run, [k, k, p])
+        failed, bare = _jobs(session, run, [f, b], iteration=1)
+        for job in (first, second):
+            lifecycle.start_job(job, task_id="t")
+            lifecycle.settle_job(job, model_id=_model(session, run, job).id)
+        lifecycle.start_job(failed, task_id="t")
+        lifecycle.fail_attempt(failed, error="e", traceback=None, log_tail=None, max_attempts=1)
+        ids = first.id, bare.id
+    # A job marked done without a model (a damaged row) is not reusable.
+    with session_scope(engine) as session:
+        session.execute(update(Job).where(Job.id == ids[1]).values(state=JobState.DONE))
+    with session_scope(engine) as session:
+        assert lifecycle.reusable_jobs(session, [k, p, f, b, "never"]) == {k: ids[0]}
+
+
+LEGAL_RUN_MOVES = [
+    (a, b) for a, b in itertools.product(RunState, RunState) if b in RUN_TRANSITIONS[a]
+]
+ILLEGAL_RUN_MOVES = [
+    (a, b) for a, b in itertools.product(RunState, RunState) if b not in RUN_TRANSITIONS[a]
+]
+
+
+@pytest.mark.parametrize(("current", "target"), LEGAL_RUN_MOVES)
+def test_each_legal_run_transition_is_stored(
+    engine: Engine, current: RunState, target: RunState
+) -> None:
+    with session_scope(engine) as session:
+        run_id = _run(session, current).id
+    with session_scope(engine) as session:
+        run = session.get(Run, run_id)
+        assert run is not None
+        lifecycle.set_run_state(run, target, message="why")
+    with session_scope(engine) as session:
+        run = session.get(Run, run_id)
+        assert run is not None and (run.state, run.message) == (target, "why")
+
+
+@pytest.mark.parametrize(("current", "target"), ILLEGAL_RUN_MOVES)
+def test_each_illegal_run_transition_raises_and_changes_nothing(
+    engine: Engine, current: RunState, target: RunState
+) -> None:
+    with session_scope(engine) as session:
+        run_id = _run(session, current).id
+    with (
+        pytest.raises(IllegalTransitionError, match="not a legal transition"),
+        session_scope(engine) as session,
+    ):
+        run = session.get(Run, run_id)
+        assert run is not None
+        lifecycle.set_run_state(run, target, message="why")
+    with session_scope(engine) as session:
+        run = session.get(Run, run_id)
+        assert run is not None and (run.state, run.message) == (current, None)
+
+
+def test_done_is_final_and_every_other_run_state_can_fail_or_be_resumed() -> None:
+    assert RUN_TRANSITIONS[RunState.DONE] == frozenset()
+    for state in RunState:
+        if state.is_active():
+            assert {RunState.FAILED, RunState.INTERRUPTED} <= RUN_TRANSITIONS[state]
+        elif state != RunState.DONE:
+            assert RUN_TRANSITIONS[state] == {RunState.POOL_INIT, RunState.RUNNING}
