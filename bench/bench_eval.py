@@ -47,7 +47,7 @@ import numpy as np
 import workers  # noqa: F401  (the numeric pin, before torch loads)
 from workers.batched import BatchedPolicy
 from workers.envs import make
-from workers.models import LoadedModel, load_model
+from workers.model_bytes import LoadedModel, load_model
 from workers.rollout import EpisodeRecord, rollouts
 from workers.training import evaluate, single_thread
 

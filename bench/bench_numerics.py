@@ -2,7 +2,7 @@
 
 Each row trains one seeded PPO on BipedalWalker-v3 (`workers.training.train`, the quick preset's
 hyperparameters) in a fresh subprocess under some host settings, and prints the hash of the
-parameters it gives (`workers.models.parameters_hash`) and its steps per second. Rows with
+parameters it gives (`workers.model_bytes.parameters_hash`) and its steps per second. Rows with
 ``MINSUB_NUMERICS=native`` show what the libraries choose on their own; the others run under the
 project's pin, whatever the host preset. The cost rows alternate pinned and native runs so that
 drifts in machine load hit both alike.
@@ -26,7 +26,7 @@ CHILD = """
 import json, sys, time
 import workers  # the pin, before torch loads
 from workers import numerics
-from workers.models import parameters_hash
+from workers.model_bytes import parameters_hash
 from workers.training import TrainSpec, train
 t0 = time.process_time()
 out = train(TrainSpec("BipedalWalker-v3", {}, seed=0, timesteps=int(sys.argv[1])))

@@ -26,7 +26,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from orchestrator.loading import build_config
 from orchestrator.seeding import eval_seeds
 from workers.callbacks import EveryTimesteps
-from workers.models import dump_model
+from workers.model_bytes import dump_model
 from workers.training import TrainSpec, _meta, build_model, evaluate, single_thread
 
 

@@ -15,7 +15,7 @@ held-out report) takes no time. The tasks import no torch: they stay light
 (`workers.outcome`), so that 64 of them fit beside each other on a small machine. The template
 and what its variants' content hash is made of are written by `make_template` in the driver
 (which has the training stack) to the folder `$MINSUB_SYNTHETIC_TEMPLATE`, which Ray's
-workers inherit; `make_template` checks the variants against `workers.models.model_hash`.
+workers inherit; `make_template` checks the variants against `workers.model_bytes.model_hash`.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ TEMPLATE_HYPERPARAMS = {"n_envs": 1, "n_steps": 64, "batch_size": 64, "n_epochs"
 """One PPO update: parameters and optimiser state as dense as a trained model's."""
 MARK = b"synthetic_result"
 """The metadata key that makes each job's artifact its own."""
-_META = "meta.json"  # workers.models' entry (make_template checks the variants it makes)
+_META = "meta.json"  # workers.model_bytes' entry (make_template checks the variants it makes)
 _PROBE = 123_456_789
 
 

@@ -71,7 +71,7 @@ class StepsPerSecond(TextColumn):
         return Text(f"{task.completed / task.elapsed:,.0f} steps/s", style="cyan")
 
 
-class RichReporter:
+class RichProgress:
     """Progress bars: one per running job (timesteps, steps/s, ETA) and one for the run."""
 
     def __init__(self, *, iterations: int, out: Console | None = None) -> None:
@@ -94,7 +94,7 @@ class RichReporter:
         )
         self.jobs: dict[int, TaskID] = {}
 
-    def __enter__(self) -> RichReporter:
+    def __enter__(self) -> RichProgress:
         self.progress.start()
         return self
 
@@ -141,7 +141,7 @@ class RichReporter:
 
     def reported(self, summary: IterationSummary) -> None:
         # Here, not at the top: every command imports this module, most need no ORM.
-        from orchestrator.reports import report_text
+        from orchestrator.summaries import report_text
 
         self.console.log(report_text(summary.index, asdict(summary)))
 

@@ -20,7 +20,7 @@ from matplotlib.ticker import MaxNLocator
 from sqlalchemy.orm import Session
 
 from orchestrator.artifacts import written
-from orchestrator.reports import candidate_features, pool_at, run_status, updated_iterations
+from orchestrator.summaries import candidate_features, pool_at, run_status, updated_iterations
 
 REFERENCE_LABEL = "reference pool R"
 LEARNER_LABEL = "chosen learner (t = iteration)"
@@ -74,7 +74,7 @@ def run_figure(
     one for gamma; x = iteration.
 
     The line is the chosen learner; the band spans all of the iteration's candidates (seeds);
-    dotted grey lines are the reference pool R (`reference`: `reports.pool_at(..., -1)` rows),
+    dotted grey lines are the reference pool R (`reference`: `summaries.pool_at(..., -1)` rows),
     the novices gamma counts the learner against. Features are in normalised cost units (lower
     is better). Everything is on the selection episodes except the red lines (the chosen
     learner's gamma and return on the held-out report episodes, ALGORITHM.md section 7.1) and
@@ -167,7 +167,7 @@ def _or_nan(values: list[float | None]) -> list[float]:
 
 
 def pareto_figure(points: dict[str, Any]) -> Figure:
-    """One panel per pair of features in F (`reports.pareto_points`): R's members and each
+    """One panel per pair of features in F (`summaries.pareto_points`): R's members and each
     iteration's chosen learner (coloured and labelled by iteration, joined in order; the
     result ringed) as mean normalised costs, lower-left is better.
 

@@ -27,7 +27,7 @@ def status(
     per run, or one per iteration of the run."""
     from db.engine import session_scope
     from db.open import open_existing
-    from orchestrator.reports import run_status, runs_overview
+    from orchestrator.summaries import run_status, runs_overview
 
     if as_json:
         if output not in (OutputFormat.TABLE, OutputFormat.JSON):
@@ -53,7 +53,7 @@ def status(
 
 def _print_run(data: dict[str, Any]) -> None:
     """One run's `status` as a header, its job counts and its iteration table."""
-    from orchestrator.reports import result_text
+    from orchestrator.summaries import result_text
 
     # A run whose pool still trains has no best model: say so, not "best model None".
     best = "no best model" if data["best_model"] is None else f"best model {data['best_model']}"
@@ -140,7 +140,7 @@ def pool(
     from db.engine import session_scope
     from db.open import open_existing
     from db.repository import get_run
-    from orchestrator.reports import pool_at
+    from orchestrator.summaries import pool_at
 
     with user_errors():
         engine = open_existing(db)
@@ -231,7 +231,7 @@ def plot(
     from cli.plots import figure_format, pareto_figure, save_figure, stored_run_figure
     from db.engine import session_scope
     from db.open import open_existing
-    from orchestrator.reports import pareto_points
+    from orchestrator.summaries import pareto_points
 
     try:
         figure_format(output)  # before the run is read and drawn

@@ -107,7 +107,7 @@ def _drive(
     `_resumable`, for Ctrl-C and SIGTERM."""
     from sqlalchemy import exc
 
-    from cli.console import RichReporter
+    from cli.console import RichProgress
     from orchestrator.artifacts import ArtifactWriteError, storage_root
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
@@ -122,10 +122,10 @@ def _drive(
             dispatcher = RayDispatcher(workers=workers, address=address)
     try:
         with (
-            RichReporter(iterations=int(run.config["iterations"])) as bars,
+            RichProgress(iterations=int(run.config["iterations"])) as bars,
             Tracked(
                 bars, open_trackers(names, run, artifacts=partial(_pictures, engine, run))
-            ) as reporter,
+            ) as observer,
             user_errors(),
         ):
             coordinator = Coordinator(
@@ -133,7 +133,7 @@ def _drive(
                 run_id,
                 storage_root=root,
                 dispatcher=dispatcher,
-                reporter=reporter,
+                observer=observer,
                 tensorboard="tensorboard" in names,
             )
             state = coordinator.drive()
@@ -150,7 +150,7 @@ def _drive(
 def _print_end(engine: Engine, run_id: int, state: RunState) -> None:
     """A driven run's result and one-line summary; exit 1 if it failed."""
     from db.engine import session_scope
-    from orchestrator.reports import result_text, run_status, run_summary
+    from orchestrator.summaries import result_text, run_status, run_summary
 
     with session_scope(engine) as session:
         status = run_status(session, run_id)

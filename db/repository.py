@@ -402,18 +402,36 @@ def pool_members(
     query = select(PoolEvent).where(PoolEvent.run_id == run_id)
     if after_iteration is not None:
         query = query.where(PoolEvent.iteration <= after_iteration)
-    members: dict[int, Member] = {}
-    for event in session.scalars(query.order_by(PoolEvent.iteration, PoolEvent.id)):
-        if event.event == PoolEventKind.JOIN:
-            members[event.model_id] = Member(event.model_id, event.member_rank)
-        else:
-            members.pop(event.model_id, None)
-    return sorted(members.values(), key=lambda m: m.member_rank)
+    return _replayed(session.scalars(query.order_by(PoolEvent.iteration, PoolEvent.id)))[0]
 
 
 def reference_members(session: Session, run_id: int) -> list[Member]:
     """R: the initial pool, frozen at run start."""
     return pool_members(session, run_id, after_iteration=-1)
+
+
+def pool_and_reference(session: Session, run_id: int) -> tuple[list[Member], list[Member]]:
+    """D now and R (D after iteration -1), in member order, from one replay of the events."""
+    query = select(PoolEvent).where(PoolEvent.run_id == run_id)
+    return _replayed(session.scalars(query.order_by(PoolEvent.iteration, PoolEvent.id)))
+
+
+def _replayed(events: Iterable[PoolEvent]) -> tuple[list[Member], list[Member]]:
+    """The members after `events` (in order), and after those of iteration -1 (R)."""
+    members: dict[int, Member] = {}
+    reference: list[Member] | None = None
+
+    def ranked() -> list[Member]:
+        return sorted(members.values(), key=lambda m: m.member_rank)
+
+    for event in events:
+        if reference is None and event.iteration > -1:
+            reference = ranked()
+        if event.event == PoolEventKind.JOIN:
+            members[event.model_id] = Member(event.model_id, event.member_rank)
+        else:
+            members.pop(event.model_id, None)
+    return ranked(), ranked() if reference is None else reference
 
 
 def demonstrators_of(session: Session, run_id: int) -> list[Demonstrator]:

@@ -1,5 +1,5 @@
 """Plain values read from the database that the pure decisions take (`orchestrator.decisions`,
-`orchestrator.results`): no SQLAlchemy, so that those modules load none."""
+`orchestrator.held_out`): no SQLAlchemy, so that those modules load none."""
 
 from __future__ import annotations
 

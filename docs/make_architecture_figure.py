@@ -169,7 +169,7 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
             (51, 57, 45, 5.2),
             "reading.py · models.py · admin.py · console.py",
             "status, pool, sql, plot (read-only); train, render; config, db upgrade;\n"
-            "RichReporter (a progress.Reporter)",
+            "RichProgress (a progress.Observer)",
         ),
     ),
     (
@@ -209,7 +209,7 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         "module",
         (
             (67, 42, 13, 8),
-            "results.py",
+            "held_out.py",
             "held-out reports:\ncompare, bootstrap,\nWilson, the result\n(read by no decision)",
         ),
     ),
@@ -217,8 +217,8 @@ LAYOUT: list[tuple[str, tuple[Any, ...]]] = [
         "module",
         (
             (83, 42, 13, 8),
-            "progress.py ·\nreports.py",
-            "\nReporter protocol,\nrun.log; read-side\nsummaries (status)",
+            "progress.py ·\nsummaries.py",
+            "\nObserver protocol,\nrun.log; read-side\nsummaries (status)",
         ),
     ),
     (

@@ -104,9 +104,9 @@ class ArtifactDamagedError(FileNotFoundError):
 
 
 def read_artifact(path: Path, expected_hash: str) -> bytes:
-    """The artifact's bytes, once they match their content hash (`workers.models.model_hash`):
+    """The artifact's bytes, once they match their content hash (`workers.model_bytes.model_hash`):
     nothing loads an artifact that does not (`ArtifactDamagedError`)."""
-    from workers.models import model_hash  # torch and SB3: not for the commands that only read
+    from workers.model_bytes import model_hash  # torch and SB3: not for the commands that only read
 
     try:
         data = path.read_bytes()

@@ -39,8 +39,8 @@ from orchestrator.jobs import Dispatcher, JobRunner, new_jobs, train_weights
 from orchestrator.outcomes import OutcomeWriter
 from orchestrator.progress import (
     IterationSummary,
-    NullReporter,
-    Reporter,
+    NullObserver,
+    Observer,
     open_run_log,
     summary_of,
 )
@@ -130,7 +130,7 @@ class Coordinator:
         *,
         storage_root: Path,
         dispatcher: Dispatcher,
-        reporter: Reporter | None = None,
+        observer: Observer | None = None,
         tensorboard: bool = False,
         heartbeat_every: float = 10.0,
         poll_interval: float = 0.5,
@@ -141,7 +141,7 @@ class Coordinator:
         self.engine = engine
         self.run_id = run_id
         self.storage = run_folder(storage_root, run_id)
-        self.reporter: Reporter = reporter or NullReporter()
+        self.observer: Observer = observer or NullObserver()
         self.heartbeat_every = heartbeat_every
         self.owner = repo.lock_owner()
         # One logger per run, so that a run's file handler never sees another run's lines.
@@ -169,7 +169,7 @@ class Coordinator:
             storage=self.storage,
             tensorboard_dir=tensorboard_folder(self.storage) if tensorboard else None,
             dispatcher=dispatcher,
-            reporter=self.reporter,
+            observer=self.observer,
             poll_interval=poll_interval,
             heartbeat=self._heartbeat,
         )
@@ -189,7 +189,7 @@ class Coordinator:
                     f"run {self.run_id} was created on another numeric path ({change}): what it "
                     "trains from now on may differ from an uninterrupted run's"
                 )
-            self.reporter.started(self._updated())
+            self.observer.started(self._updated())
             while (stage := self._next_stage()) is not None:
                 self.jobs.run(stage.job_ids, background=stage.background)
                 with session_scope(self.engine) as session:
@@ -210,13 +210,13 @@ class Coordinator:
         with session_scope(self.engine) as session:
             run = repo.get_run(session, self.run_id)
             state, result = run.state, run.result
-        self.reporter.finished(state, result)
+        self.observer.finished(state, result)
         return state
 
     def warn(self, text: str) -> None:
         """A warning for the run's log and for people (one line)."""
         self.log.warning(text)
-        self.reporter.log(f"warning: {text}")
+        self.observer.log(f"warning: {text}")
 
     def _updated(self) -> list[IterationSummary]:
         """The run's updated iterations, oldest first, as stored."""
@@ -261,7 +261,7 @@ class Coordinator:
             else:
                 stage = Stage(StageKind.HELD_OUT, -1, tuple(reports), ())
                 label = "held-out reports"
-            self.reporter.stage(label, jobs=len(stage.job_ids) + len(stage.background))
+            self.observer.stage(label, jobs=len(stage.job_ids) + len(stage.background))
             return stage
 
     def _open(self, session: Session, kind: JobKind, iteration: int) -> tuple[int, ...]:
@@ -290,7 +290,7 @@ class Coordinator:
         run = repo.get_run(session, self.run_id)
         lifecycle.set_run_state(run, RunState.FAILED, message=message)
         self.log.error("run %s failed: %s", self.run_id, message)
-        self.reporter.log(f"run {self.run_id} failed: {message}")
+        self.observer.log(f"run {self.run_id} failed: {message}")
 
     # Stage transitions: read, decide (pure), write -----------------------------------------------
 
@@ -336,7 +336,7 @@ class Coordinator:
         run, it = repo.get_run(session, self.run_id), repo.get_iteration(session, self.run_id, t)
         self._tell(record_reports(session, run, self.config, self.features))
         record_update(session, run, it, self.config, plan)
-        self.reporter.iteration(summary_of(it, iterations=self.config.iterations))
+        self.observer.iteration(summary_of(it, iterations=self.config.iterations))
         failpoint("iteration_reported")  # the trackers have it; the transaction is not committed
         if plan.stop:
             self.log.info("run %s: last iteration %s; best %s", run.id, t, plan.best)
@@ -349,4 +349,4 @@ class Coordinator:
 
     def _tell(self, reported: list[Iteration]) -> None:
         for it in reported:
-            self.reporter.reported(summary_of(it, iterations=self.config.iterations))
+            self.observer.reported(summary_of(it, iterations=self.config.iterations))

@@ -24,7 +24,7 @@ from db.states import JobKind, JobState
 from orchestrator.config import ExperimentConfig
 from orchestrator.failpoints import failpoint
 from orchestrator.outcomes import OutcomeWriter, TrackedJob
-from orchestrator.progress import Reporter
+from orchestrator.progress import Observer
 from orchestrator.seeding import derive_seed, eval_seeds, report_seeds
 from workers.envs import adapter_for
 from workers.outcome import TaskOutcome
@@ -185,7 +185,7 @@ class JobRunner:
         storage: Path,
         tensorboard_dir: Path | None,
         dispatcher: Dispatcher,
-        reporter: Reporter,
+        observer: Observer,
         poll_interval: float,
         heartbeat: Callable[[], None],
     ) -> None:
@@ -196,7 +196,7 @@ class JobRunner:
         self.storage = storage
         self.tensorboard_dir = tensorboard_dir
         self.dispatcher = dispatcher
-        self.reporter = reporter
+        self.observer = observer
         self.poll_interval = poll_interval
         self.heartbeat = heartbeat
         # What is queued or in flight, across stages (background reports outlive a stage).
@@ -247,11 +247,11 @@ class JobRunner:
                 if not retry:
                     self._settled(held, waiting, ok=False, message=message)
                     continue
-                self.reporter.job_finished(outcome.key, held.job.label, ok=False, message=message)
+                self.observer.job_finished(outcome.key, held.job.label, ok=False, message=message)
                 (self._queue_later if held.background else self._queue_first).append(outcome.key)
             for key, (done, total, _) in dispatcher.progress().items():
                 if (running := self._held.get(key)) is not None and running.in_flight:
-                    self.reporter.job_progress(key, running.job.label, done, total)
+                    self.observer.job_progress(key, running.job.label, done, total)
             self.heartbeat()
 
     def _fill(self, waiting: set[int]) -> None:
@@ -289,7 +289,7 @@ class JobRunner:
         del self._held[job.job_id]
         waiting.discard(job.job_id)
         label = f"{job.label} (reused)" if reused else job.label
-        self.reporter.job_finished(job.job_id, label, ok=ok, message=message)
+        self.observer.job_finished(job.job_id, label, ok=ok, message=message)
         if ok:
             failpoint(f"{job.kind}_job_stored")
 

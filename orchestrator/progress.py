@@ -1,4 +1,4 @@
-"""What the coordinator tells whoever watches a run (the `Reporter` protocol: the CLI renders it
+"""What the coordinator tells whoever watches a run (the `Observer` protocol: the CLI renders it
 with rich, the trackers of `orchestrator.tracking` log it), and the run's log file."""
 
 from __future__ import annotations
@@ -87,9 +87,9 @@ def open_run_log(storage: Path, log: logging.Logger) -> logging.Handler:
     return handler
 
 
-class Reporter(Protocol):
+class Observer(Protocol):
     """What the coordinator tells whoever watches a run: the CLI's progress bars
-    (`cli.console.RichReporter`), the trackers (`orchestrator.tracking`: TensorBoard, MLflow),
+    (`cli.console.RichProgress`), the trackers (`orchestrator.tracking`: TensorBoard, MLflow),
     a sweep's trial. Every method is called from the coordinator's thread; none may change what
     the run decides (nothing it returns is read)."""
 
@@ -123,7 +123,7 @@ class Reporter(Protocol):
         """A line for people."""
 
 
-class NullReporter:
+class NullObserver:
     """Reports nothing (library use, tests; the trackers take their no-ops from it)."""
 
     def started(self, past: Sequence[IterationSummary]) -> None:

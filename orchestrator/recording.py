@@ -26,8 +26,8 @@ from orchestrator.decisions import (
     by_feature,
 )
 from orchestrator.features import FeatureStore
+from orchestrator.held_out import compare, summarise_result
 from orchestrator.jobs import new_jobs, new_report_jobs, train_weights
-from orchestrator.results import compare, summarise_result
 from orchestrator.seeding import derive_seed
 
 
@@ -313,8 +313,7 @@ def read_update_inputs(
     """Everything iteration t's update reads, from stored rows (`done`: its done candidates)."""
     it = repo.get_iteration(session, run_id, t)
     names = features.space.features
-    members = tuple(repo.pool_members(session, run_id))
-    reference = tuple(repo.reference_members(session, run_id))
+    members, reference = map(tuple, repo.pool_and_reference(session, run_id))
     model_ids = [j.model_id for j in done if j.model_id is not None]
     per_model = features.normalised(
         session, [*model_ids, *{m.model_id for m in (*members, *reference)}]

@@ -20,7 +20,7 @@ stored config is the point's (`point_run`): running the same file again finds ea
 resumes the unfinished ones from the database, so an interrupted sweep loses only the trainings in
 flight. A point whose run was created with another config stops the sweep (`changed_points`,
 exit 2) unless `sweep --force`, which keeps the old run and gives the point a new one. Each trial
-reports every updated iteration to Tune (`TuneReporter`), so Tune's loggers and schedulers follow
+reports every updated iteration to Tune (`TuneObserver`), so Tune's loggers and schedulers follow
 the runs (docs/DESIGN-NOTES.md, "Sweeps on Ray Tune"). Points that share trainings (the novices,
 and the iterations before their configs make a difference) train them once: a later point's job
 takes the earlier one's model (`reuse_trainings`). With `concurrent > 1`, two points may train the
@@ -46,8 +46,8 @@ from db.engine import make_engine, session_scope
 from db.states import RunState
 from orchestrator.config import ConfigError, ExperimentConfig, deep_merge
 from orchestrator.loading import build_config, nest_dotted
-from orchestrator.progress import IterationSummary, NullReporter
-from orchestrator.reports import run_status, run_summary
+from orchestrator.progress import IterationSummary, NullObserver
+from orchestrator.summaries import run_status, run_summary
 from orchestrator.tracking import (
     MLFLOW_EXPERIMENT,
     Tracked,
@@ -174,23 +174,23 @@ def drive_point(
     report: Callable[[dict[str, Any]], object],
 ) -> dict[str, Any]:
     """Drive the point's run (`point_run`) to the end, `report` each of its updated iterations
-    (`TuneReporter`), log it to its trackers (the run's stored ones and the point's), and return
+    (`TuneObserver`), log it to its trackers (the run's stored ones and the point's), and return
     its summary (`run_summary`).
 
-    A done run is driven too: the coordinator finds nothing to do, and its reporter still gets
+    A done run is driven too: the coordinator finds nothing to do, and its observer still gets
     the run's iterations, so that a rerun of the sweep reports them to Tune again."""
     from orchestrator.coordinator import Coordinator
 
     run_id = point_run(engine, config, storage_root=storage_root)
     run = TrackedRun.of(engine, run_id, storage_root)
     names = run.trackers(config.trackers)
-    with Tracked(TuneReporter(report), open_trackers(names, run)) as reporter:
+    with Tracked(TuneObserver(report), open_trackers(names, run)) as observer:
         Coordinator(
             engine,
             run_id,
             storage_root=storage_root,
             dispatcher=dispatcher,
-            reporter=reporter,
+            observer=observer,
             tensorboard="tensorboard" in names,
         ).drive()
     with session_scope(engine) as session:
@@ -213,8 +213,8 @@ def point_run(engine: Engine, config: ExperimentConfig, *, storage_root: Path) -
     return create_run(engine, config, storage_root=storage_root)
 
 
-class TuneReporter(NullReporter):
-    """The coordinator's reporter in a trial: each updated iteration of the run to `report`
+class TuneObserver(NullObserver):
+    """The coordinator's observer in a trial: each updated iteration of the run to `report`
     (`tune.report`), once, oldest first; those updated before the trial began (a resumed or a
     finished point) first, so that every sweep's Tune history has one result per iteration.
 
@@ -341,7 +341,7 @@ SUMMARY_COLUMNS = (
 
 def tune_callbacks(trackers: Iterable[str], *, sweep: SweepFile, storage: Path) -> list[Any]:
     """Tune's own loggers for the trackers asked for: every trial's results (one per iteration,
-    `TuneReporter`) to TensorBoard beside Tune's other files (`<storage>/tune/<sweep>/<trial>`),
+    `TuneObserver`) to TensorBoard beside Tune's other files (`<storage>/tune/<sweep>/<trial>`),
     or to MLflow, one MLflow run per trial in the experiment `minsub-orch sweep <name>` at the
     trackers' URI (`tracking.mlflow_uri`). The runs' own trackers log each run as `launch` does."""
     from ray.air.integrations.mlflow import MLflowLoggerCallback

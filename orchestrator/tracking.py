@@ -1,15 +1,15 @@
 """Trackers: a run's iterations logged to TensorBoard or MLflow, beside the database.
 
-A tracker is a `Reporter` (`orchestrator.progress`): the coordinator tells it what it tells the
+A tracker is an `Observer` (`orchestrator.progress`): the coordinator tells it what it tells the
 CLI, and reads nothing back, so no tracker changes a decision or a job's key. The CLI (or a
-sweep's trial) wraps its own reporter and the run's trackers in `Tracked`, which hands every
+sweep's trial) wraps its own observer and the run's trackers in `Tracked`, which hands every
 call to each; a tracker that raises (its server down, a full disk) is dropped with one warning
 and the run goes on without it.
 
 Both trackers log the same metrics (`iteration_metrics`, `report_metrics`, `result_metrics`) at
 step = the iteration's index, and log a (metric, step) at most once: when the drive starts they
 read what their store already holds, then log whatever of the run's `past` iterations
-(`Reporter.started`, as stored in the database) is missing. So a resume, after a kill -9 too,
+(`Observer.started`, as stored in the database) is missing. So a resume, after a kill -9 too,
 continues the same TensorBoard folder and the same MLflow run without a duplicated step, and a
 tracker that failed, or was added on `resume`, catches up.
 
@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from db.states import RunState
-from orchestrator.progress import IterationSummary, NullReporter, Reporter
+from orchestrator.progress import IterationSummary, NullObserver, Observer
 from orchestrator.tracker_names import TRACKER_NAMES, TrackerName
 
 if TYPE_CHECKING:
@@ -114,8 +114,8 @@ def result_metrics(result: Mapping[str, Any]) -> dict[str, float]:
 # The trackers -------------------------------------------------------------------------------
 
 
-class Tracker(Reporter, Protocol):
-    """A `Reporter` that logs somewhere else than the screen; `Tracked` closes it at the end."""
+class Tracker(Observer, Protocol):
+    """An `Observer` that logs somewhere else than the screen; `Tracked` closes it at the end."""
 
     name: TrackerName
 
@@ -127,7 +127,7 @@ class Tracker(Reporter, Protocol):
         """The drive is over (done, failed, interrupted or crashed): flush and let go."""
 
 
-class StepTracker(NullReporter, ABC):
+class StepTracker(NullObserver, ABC):
     """Logs every (metric, step) once: what the store already holds is read by `_open` when the
     drive starts, then the run's past iterations fill in what is missing."""
 
@@ -392,12 +392,12 @@ def flat_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
 
 
 class Tracked:
-    """`reporter` and `trackers` as one `Reporter`: each call goes to `reporter`, then to every
+    """`observer` and `trackers` as one `Observer`: each call goes to `observer`, then to every
     tracker still working. A tracker that raises is dropped for the rest of the drive, with one
-    warning through `reporter.log`. A context manager: on exit the trackers are closed."""
+    warning through `observer.log`. A context manager: on exit the trackers are closed."""
 
-    def __init__(self, reporter: Reporter, trackers: Sequence[Tracker]) -> None:
-        self.reporter = reporter
+    def __init__(self, observer: Observer, trackers: Sequence[Tracker]) -> None:
+        self.observer = observer
         self.trackers = list(trackers)
 
     def __enter__(self) -> Tracked:
@@ -407,37 +407,37 @@ class Tracked:
         self._each(lambda t: t.close())
 
     def started(self, past: Sequence[IterationSummary]) -> None:
-        self.reporter.started(past)
+        self.observer.started(past)
         self._each(lambda t: t.started(past))
         for tracker in self.trackers:
-            self.reporter.log(f"tracking to {tracker.name}: {tracker.where}")
+            self.observer.log(f"tracking to {tracker.name}: {tracker.where}")
 
     def stage(self, text: str, *, jobs: int) -> None:
-        self.reporter.stage(text, jobs=jobs)
+        self.observer.stage(text, jobs=jobs)
         self._each(lambda t: t.stage(text, jobs=jobs))
 
     def job_progress(self, key: int, label: str, done: int, total: int) -> None:
-        self.reporter.job_progress(key, label, done, total)
+        self.observer.job_progress(key, label, done, total)
         self._each(lambda t: t.job_progress(key, label, done, total))
 
     def job_finished(self, key: int, label: str, *, ok: bool, message: str = "") -> None:
-        self.reporter.job_finished(key, label, ok=ok, message=message)
+        self.observer.job_finished(key, label, ok=ok, message=message)
         self._each(lambda t: t.job_finished(key, label, ok=ok, message=message))
 
     def iteration(self, summary: IterationSummary) -> None:
-        self.reporter.iteration(summary)
+        self.observer.iteration(summary)
         self._each(lambda t: t.iteration(summary))
 
     def reported(self, summary: IterationSummary) -> None:
-        self.reporter.reported(summary)
+        self.observer.reported(summary)
         self._each(lambda t: t.reported(summary))
 
     def finished(self, state: RunState, result: Mapping[str, Any] | None) -> None:
-        self.reporter.finished(state, result)
+        self.observer.finished(state, result)
         self._each(lambda t: t.finished(state, result))
 
     def log(self, text: str) -> None:
-        self.reporter.log(text)
+        self.observer.log(text)
         self._each(lambda t: t.log(text))
 
     def _each(self, call: Callable[[Tracker], None]) -> None:
@@ -450,7 +450,7 @@ class Tracked:
                     f"tracker {tracker.name} failed ({type(err).__name__}: {err}); the run goes "
                     "on without it (a resume catches it up)"
                 )
-                self.reporter.log(f"warning: {message}")
+                self.observer.log(f"warning: {message}")
 
 
 def open_trackers(
@@ -460,7 +460,7 @@ def open_trackers(
     artifacts: Callable[[], Sequence[Path]] | None = None,
 ) -> list[Tracker]:
     """The trackers `names` (each once, in order) of `run`; nothing is opened before the drive
-    starts (`Reporter.started`)."""
+    starts (`Observer.started`)."""
     made: list[Tracker] = []
     for name in dict.fromkeys(names):
         if name == "tensorboard":

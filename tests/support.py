@@ -58,7 +58,7 @@ def _memo_key(spec: Any, parent: Any) -> str | None:
     """A job's key where its result may be remembered: a job is a pure function of its key on
     one machine (ALGORITHM.md section 8), unless it writes files a test may look for (TensorBoard
     logs, checkpoints)."""
-    from workers.models import model_hash
+    from workers.model_bytes import model_hash
 
     train = spec.train
     if train is not None and (train.tensorboard_dir or train.checkpoint_every):

@@ -106,11 +106,11 @@ def test_no_module_imports_itself_through_others() -> None:
 
 
 def test_the_pure_decisions_load_no_database_nor_learner() -> None:
-    """`orchestrator.decisions` and `orchestrator.results` reach no SQLAlchemy, torch, SB3 or
+    """`orchestrator.decisions` and `orchestrator.held_out` reach no SQLAlchemy, torch, SB3 or
     Ray through any import (docs/ARCHITECTURE.md); gymnasium only where the config names an
     env's default features (`resolved_features`)."""
     heavy = ("sqlalchemy", "torch", "stable_baselines3", "ray")
-    seen, todo = set(), ["orchestrator.decisions", "orchestrator.results"]
+    seen, todo = set(), ["orchestrator.decisions", "orchestrator.held_out"]
     reached = set()
     while todo:
         name = todo.pop()

@@ -33,7 +33,7 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from torch.nn import functional as F
 
-from workers.models import LoadedModel
+from workers.model_bytes import LoadedModel
 
 __all__ = ["BatchedPolicy", "RowExactLinear", "row_exact_linear"]
 

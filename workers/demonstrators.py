@@ -5,7 +5,7 @@ time and when it creates a run (`orchestrator.demonstrators`).
 
 - `import_sb3(path, env_id, ...)`: a stable-baselines3 model zip, with its pickled
   `VecNormalize`, or an rl-baselines3-zoo experiment folder, as this system's model artifact
-  (`workers.models.dump_model`), after checking its spaces against the env.
+  (`workers.model_bytes.dump_model`), after checking its spaces against the env.
 - `read_actions(path, env_id)`: recorded play (JSON), every episode replayed from its reset seed.
 - `read_minari(path, env_id)`: a local Minari dataset, replayed the same way.
 - `read_features(path, env_id, features)`: a CSV of per-episode costs, taken as given.
@@ -41,7 +41,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from workers.envs import adapter_for, horizon, make
 from workers.export import zoo_env_name
 from workers.hyperparams import ALGORITHMS
-from workers.models import NormStats, dump_model, model_hash
+from workers.model_bytes import NormStats, dump_model, model_hash
 from workers.rollout import EpisodeRecord, rollout
 from workers.specs import TrainSpec, training_versions
 

@@ -1,4 +1,4 @@
-"""Models out: a model artifact (`workers.models`) as the files the SB3 ecosystem reads.
+"""Models out: a model artifact (`workers.model_bytes`) as the files the SB3 ecosystem reads.
 
 Two layouts (`minsub-orch export MODEL_ID -o DIR --format sb3|zoo`):
 
@@ -47,7 +47,7 @@ import yaml
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from workers.envs import make
-from workers.models import NormStats, read_meta, read_norm
+from workers.model_bytes import NormStats, read_meta, read_norm
 
 FORMATS = ("sb3", "zoo")
 """The export layouts, for `minsub-orch export --format`."""

@@ -19,7 +19,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from workers.envs import adapter_for, make
-from workers.models import LoadedModel, load_model
+from workers.model_bytes import LoadedModel, load_model
 from workers.rollout import run_episode
 from workers.training import single_thread
 

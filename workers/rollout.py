@@ -14,7 +14,7 @@ import numpy as np
 from workers.envs import adapter_for, horizon
 
 if TYPE_CHECKING:  # torch: an `EpisodeRecord` unpickles without it (workers.outcome)
-    from workers.models import LoadedModel
+    from workers.model_bytes import LoadedModel
 
 
 @dataclass(frozen=True)

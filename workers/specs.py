@@ -144,7 +144,7 @@ class TrainSpec:
 
     def identity(self) -> str:
         """sha256 of what this training computes (module docstring); names its checkpoints."""
-        from workers.models import model_hash
+        from workers.model_bytes import model_hash
 
         return _identity(self._what(None if self.parent is None else model_hash(self.parent)))
 
@@ -167,7 +167,7 @@ def _check_weights(weights: object, components: Sequence[str]) -> dict[str, floa
 
 
 def _check_parent(parent: object, algo: str) -> None:
-    from workers.models import read_meta
+    from workers.model_bytes import read_meta
 
     if not isinstance(parent, bytes):
         raise ValueError(f"parent: must be model bytes, got {type(parent).__name__}")

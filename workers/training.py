@@ -6,7 +6,7 @@
   cost of every reward component, on the env's own reward.
 - `run_job(spec)`: train, then evaluate on the training env and any extra evaluation envs.
 
-Everything in and out is plain, picklable data; models travel as bytes (`workers.models`).
+Everything in and out is plain, picklable data; models travel as bytes (`workers.model_bytes`).
 
 Seeding (ALGORITHM.md section 8) happens in one block of `build_model`: `set_random_seed(seed)`
 (python, numpy, torch), the VecEnv seeded once (SB3 gives env i the seed `seed + i` at its first
@@ -46,8 +46,15 @@ from workers.batched import BatchedPolicy
 from workers.callbacks import EveryTimesteps, ProgressCallback, ProgressFn
 from workers.envs import WeightedReward, adapter_for, make
 from workers.hyperparams import ALGORITHMS
-from workers.models import LoadedModel, dump_model, load_model, model_hash, read_meta, read_norm
-from workers.models import read_parameters as _read_parameters
+from workers.model_bytes import (
+    LoadedModel,
+    dump_model,
+    load_model,
+    model_hash,
+    read_meta,
+    read_norm,
+)
+from workers.model_bytes import read_parameters as _read_parameters
 from workers.outcome import JobResult, TaskOutcome
 from workers.rollout import EpisodeRecord, rollout, rollouts
 from workers.specs import JobSpec, TrainSpec, training_versions

@@ -30,7 +30,7 @@ from orchestrator.failpoints import failpoint
 from orchestrator.standalone import stored_artifact, train_and_store
 from workers.envs import make
 from workers.export import zoo_env_name
-from workers.models import LoadedModel, NormStats, load_model, read_norm
+from workers.model_bytes import LoadedModel, NormStats, load_model, read_norm
 from workers.training import TrainSpec, evaluate
 
 CURSOR = "minsub/CursorPointing-v0"

@@ -28,7 +28,7 @@ trackers import their packages when a drive starts them."""
 READING_MODULES = (
     "cli.app",
     "cli.reading",
-    "orchestrator.reports",
+    "orchestrator.summaries",
     "db.engine",
     "db.models",
     "db.open",

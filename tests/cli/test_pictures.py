@@ -37,7 +37,7 @@ from db.engine import make_engine, session_scope
 from db.schema import upgrade
 from db.states import RunState
 from orchestrator.coordinator import Coordinator, create_run
-from orchestrator.reports import candidate_features, pareto_points, pool_at, run_status
+from orchestrator.summaries import candidate_features, pareto_points, pool_at, run_status
 from tests.extra_env import WIDE_CURSOR, register_wide_cursor
 from tests.orchestrator.scripted import Costs, ScriptedDispatcher
 from tests.support import tiny_config

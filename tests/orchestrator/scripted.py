@@ -31,7 +31,7 @@ from sqlalchemy import Engine
 from db.engine import session_scope
 from db.models import Job, Model
 from workers.envs import adapter_for, horizon
-from workers.models import FORMAT, model_hash, read_meta
+from workers.model_bytes import FORMAT, model_hash, read_meta
 from workers.training import EpisodeRecord, JobResult, TaskOutcome
 
 Costs = Mapping[str, float]

@@ -15,7 +15,7 @@ from orchestrator.artifacts import (
     written,
 )
 from tests.orchestrator.scripted import fake_model
-from workers.models import model_hash
+from workers.model_bytes import model_hash
 
 
 def test_an_artifact_is_read_only_when_it_is_the_model_its_hash_names(tmp_path: Path) -> None:

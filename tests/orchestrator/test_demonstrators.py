@@ -35,7 +35,7 @@ from tests.demonstrator_inputs import (
 )
 from tests.support import drive_inline, tiny_config
 from workers.envs import CURSOR_ENV_ID
-from workers.models import LoadedModel, NormStats
+from workers.model_bytes import LoadedModel, NormStats
 from workers.training import evaluate
 
 runner = CliRunner()

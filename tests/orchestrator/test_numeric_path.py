@@ -9,12 +9,12 @@ from db.engine import make_engine, session_scope
 from db.models import Run
 from db.schema import upgrade
 from orchestrator.coordinator import Coordinator, create_run
-from orchestrator.progress import NullReporter
+from orchestrator.progress import NullObserver
 from tests.support import InlineDispatcher, drive_inline, tiny_config
 from workers import numerics
 
 
-class Lines(NullReporter):
+class Lines(NullObserver):
     """Keeps the lines the coordinator says to people."""
 
     def __init__(self) -> None:
@@ -40,7 +40,7 @@ def _drive(url: str, run_id: int, storage: Path) -> list[str]:
         run_id,
         storage_root=storage,
         dispatcher=InlineDispatcher(),
-        reporter=lines,
+        observer=lines,
         poll_interval=0.0,
     )
     assert coordinator.drive() == "done"

@@ -10,7 +10,7 @@ import pytest
 
 from db.engine import make_engine, session_scope
 from orchestrator.loading import build_config
-from orchestrator.reports import run_status
+from orchestrator.summaries import run_status
 from tests.support import drive_inline
 
 

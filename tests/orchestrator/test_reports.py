@@ -14,8 +14,8 @@ from db.models import Episode, Iteration, Job, Model, Run
 from orchestrator import config as config_mod
 from orchestrator.config import ConfigError
 from orchestrator.coordinator import Coordinator
+from orchestrator.held_out import mean_ci95, rate_ci95
 from orchestrator.loading import build_config
-from orchestrator.results import mean_ci95, rate_ci95
 from orchestrator.seeding import eval_seeds, report_seeds
 from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config
 

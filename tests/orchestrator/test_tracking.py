@@ -31,7 +31,7 @@ from orchestrator.artifacts import run_folder
 from orchestrator.config import ExperimentConfig, config_to_toml
 from orchestrator.coordinator import Coordinator, create_run
 from orchestrator.jobs import Dispatcher
-from orchestrator.progress import IterationSummary, NullReporter, summary_of
+from orchestrator.progress import IterationSummary, NullObserver, summary_of
 from orchestrator.tracking import (
     RUN_KEY_TAG,
     MlflowTracker,
@@ -73,7 +73,7 @@ def scripted(engine: Engine) -> ScriptedDispatcher:
     return ScriptedDispatcher(engine, costs, report=report_costs)
 
 
-class Recorder(NullReporter):
+class Recorder(NullObserver):
     """Keeps the lines for people."""
 
     def __init__(self) -> None:
@@ -100,7 +100,7 @@ def drive(
     storage: Path,
     names: Sequence[TrackerName],
     *,
-    reporter: NullReporter | None = None,
+    observer: NullObserver | None = None,
     before: Sequence[Tracker] = (),
     dispatcher: Dispatcher | None = None,
     tensorboard: bool = False,
@@ -109,13 +109,13 @@ def drive(
     scripted episodes)."""
     run = TrackedRun.of(engine, run_id, storage)
     trackers = [*before, *open_trackers(names, run)]
-    with Tracked(reporter or NullReporter(), trackers) as tracked:
+    with Tracked(observer or NullObserver(), trackers) as tracked:
         return Coordinator(
             engine,
             run_id,
             storage_root=storage,
             dispatcher=dispatcher or scripted(engine),
-            reporter=tracked,
+            observer=tracked,
             tensorboard=tensorboard,
             poll_interval=0,
         ).drive()
@@ -237,7 +237,7 @@ def test_a_tracker_added_on_resume_logs_the_iterations_done_before(
     assert_each_once(tensorboard_events(folder), expected_metrics(engine, run_id))
 
 
-class Broken(NullReporter):
+class Broken(NullObserver):
     """A tracker whose store is gone: every call raises."""
 
     name: TrackerName = "mlflow"
@@ -258,7 +258,7 @@ def test_a_failing_tracker_warns_once_and_the_run_goes_on_unchanged(tmp_path: Pa
     pytest.importorskip("tensorboard")
     engine, run_id, storage = new_run(tmp_path)
     broken, recorder = Broken(), Recorder()
-    state = drive(engine, run_id, storage, ["tensorboard"], reporter=recorder, before=[broken])
+    state = drive(engine, run_id, storage, ["tensorboard"], observer=recorder, before=[broken])
     assert state == RunState.DONE
     warnings = [line for line in recorder.lines if line.startswith("warning:")]
     assert warnings == [
@@ -453,7 +453,7 @@ def test_an_unreachable_mlflow_server_warns_once_and_the_run_goes_on(
     engine, run_id, storage = new_run(tmp_path)
     recorder = Recorder()
     started = time.monotonic()
-    assert drive(engine, run_id, storage, ["mlflow"], reporter=recorder) == RunState.DONE
+    assert drive(engine, run_id, storage, ["mlflow"], observer=recorder) == RunState.DONE
     assert time.monotonic() - started < 60  # no minutes of retries
     warnings = [line for line in recorder.lines if line.startswith("warning:")]
     assert len(warnings) == 1 and "tracker mlflow failed" in warnings[0], recorder.lines

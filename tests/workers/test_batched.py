@@ -9,7 +9,7 @@ import torch
 from torch.nn import functional as F
 
 from workers.batched import BatchedPolicy, RowExactLinear, batched_width, row_exact_linear
-from workers.models import load_model
+from workers.model_bytes import load_model
 from workers.training import TrainSpec, evaluate, train
 
 CURSOR = "minsub/CursorPointing-v0"

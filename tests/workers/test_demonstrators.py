@@ -32,7 +32,7 @@ from workers.demonstrators import (
     zoo_env_name,
 )
 from workers.envs import CURSOR_ENV_ID
-from workers.models import LoadedModel, NormStats, read_meta, read_norm
+from workers.model_bytes import LoadedModel, NormStats, read_meta, read_norm
 from workers.training import evaluate
 
 FEATURES = ("time", "effort", "precision")

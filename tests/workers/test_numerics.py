@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 TRAIN = """
 import workers  # the pin, before torch loads
-from workers.models import parameters_hash
+from workers.model_bytes import parameters_hash
 from workers.training import TrainSpec, train
 spec = TrainSpec("minsub/CursorPointing-v0", {}, seed=3, timesteps=256)
 print(parameters_hash(train(spec).model))

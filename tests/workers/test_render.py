@@ -11,7 +11,7 @@ import pytest
 
 from workers.envs import register_adapter
 from workers.envs.cursor import CURSOR_ADAPTER
-from workers.models import load_model
+from workers.model_bytes import load_model
 from workers.render import render_frames, video_format, write_mp4, write_video
 from workers.training import TrainSpec, train
 

@@ -16,7 +16,7 @@ import torch
 
 from tests.extra_env import WIDE_CURSOR, register_wide_cursor
 from workers.envs import adapter_for
-from workers.models import load_model, read_meta
+from workers.model_bytes import load_model, read_meta
 from workers.training import (
     EpisodeRecord,
     JobResult,

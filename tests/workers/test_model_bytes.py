@@ -12,7 +12,7 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
-from workers.models import (
+from workers.model_bytes import (
     LoadedModel,
     dump_model,
     load_model,
