@@ -139,7 +139,7 @@ def make_template(folder: Path) -> None:
     """Driver side: train the template, write it and the bytes that `model_hash` hashes around
     its `MARK` (recorded from `model_hash` itself), set `$MINSUB_SYNTHETIC_TEMPLATE` (before
     Ray starts, so that its workers inherit it), and check two variants' hashes."""
-    from workers import models
+    from workers import model_bytes
     from workers.specs import TrainSpec
     from workers.training import train
 
@@ -151,14 +151,14 @@ def make_template(folder: Path) -> None:
     (folder / "tail").write_bytes(b"")
     probe, _ = artifact(_PROBE)
     hashed: list[bytes] = []
-    canonical = models._canonical
+    canonical = model_bytes._canonical
 
     def record(obj: object) -> bytes:
         hashed.append(canonical(obj))
         return hashed[-1]
 
-    with mock.patch.object(models, "_canonical", record):
-        digest = models.model_hash(probe)
+    with mock.patch.object(model_bytes, "_canonical", record):
+        digest = model_bytes.model_hash(probe)
     if hashlib.sha256(hashed[-1]).hexdigest() != digest:
         raise RuntimeError("model_hash no longer hashes its canonical content last")
     head, tail = hashed[-1].split(b'"%s":%d' % (MARK, _PROBE))
@@ -167,5 +167,5 @@ def make_template(folder: Path) -> None:
     _template.cache_clear()
     for n in (1, 2):
         data, digest = artifact(n)
-        if models.model_hash(data) != digest:
+        if model_bytes.model_hash(data) != digest:
             raise RuntimeError("a synthetic artifact's hash differs from model_hash's")

@@ -80,6 +80,44 @@ def test_the_benchmarks_import_nothing_of_the_tests() -> None:
     assert not wrong, wrong
 
 
+def _defined(path: Path) -> set[str]:
+    """The names a module defines or imports at its top level."""
+    names: set[str] = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign):
+            names.update(t.id for t in node.targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            names.add(node.target.id)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names.update((a.asname or a.name).split(".")[0] for a in node.names)
+    return names
+
+
+def test_the_benchmarks_import_what_exists() -> None:
+    """bench/ runs in no test: every name it imports from the project must still exist (a
+    rename broke `bench/synthetic.py` once)."""
+    missing = []
+    for _, path in _modules("bench"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or node.level or not node.module:
+                continue
+            if node.module.partition(".")[0] not in PACKAGES:
+                continue
+            where = f"{path.relative_to(ROOT)}:{node.lineno}"
+            if node.module not in MODULES:
+                missing.append(f"{where} {node.module}")
+                continue
+            defined = _defined(MODULES[node.module])
+            missing += [
+                f"{where} {node.module}.{a.name}"
+                for a in node.names
+                if a.name not in defined and f"{node.module}.{a.name}" not in MODULES
+            ]
+    assert not missing, missing
+
+
 def test_no_module_imports_itself_through_others() -> None:
     """No cycle of imports between the project's modules, those inside functions included."""
     graph = {name: _project_imports(path) - {name} for name, path in MODULES.items()}
