@@ -212,12 +212,18 @@ class JobRunner:
         leave free; those still queued or in flight when `job_ids` are settled go on into the
         next call, so reports overlap the next stage's training instead of delaying it.
         The done trainings whose models they need but whose artifacts are damaged run first
-        (`OutcomeWriter.load`)."""
+        (`OutcomeWriter.load`), and before each of those the ones it needs in turn."""
         new = [j for j in (*job_ids, *background) if j not in self._held]
         tracked, remakes = self.writer.load(new) if new else ([], [])
-        if remakes:
-            self._hold(self.writer.load(remakes)[0], remakes, background=False)
-            self._until_settled(set(remakes))
+        # A remake may start from a damaged artifact too: the deepest of the chain trains first.
+        chain: list[tuple[list[TrackedJob], list[int]]] = []
+        while remakes:
+            loaded, deeper = self.writer.load(remakes)
+            chain.append((loaded, remakes))
+            remakes = [j for j in deeper if all(j not in ids for _, ids in chain)]
+        for loaded, ids in reversed(chain):
+            self._hold(loaded, ids, background=False)
+            self._until_settled(set(ids))
         self._hold(tracked, job_ids, background=False)
         self._hold(tracked, background, background=True)
         self._until_settled(set(job_ids))

@@ -11,10 +11,10 @@ import pytest
 from sqlalchemy import select
 
 from db.engine import make_engine, session_scope
-from db.models import EpisodeArrays, Job, Model, Run
+from db.models import EpisodeArrays, Iteration, Job, Model, Run
 from db.repository import episodes_of, store_episode_arrays
 from db.schema import upgrade
-from db.states import JobKind, RunState
+from db.states import JobKind, JobState, RunState
 from orchestrator import jobs as jobs_module
 from orchestrator import outcomes as outcomes_module
 from orchestrator.config import ExperimentConfig
@@ -85,3 +85,42 @@ def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
     parents = [made_by[s.parent_key] for s in dispatcher.submissions if s.parent_key is not None]
     assert reads == [p for i, p in enumerate(parents) if i == 0 or parents[i - 1] != p]
     assert len(reads) < len(parents) / 2
+
+
+def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) -> None:
+    """Iteration 2's candidates start from iteration 1's chosen model, which started from
+    iteration 0's; with both artifacts gone, the runner trains iteration 0's maker again, then
+    iteration 1's, then the job that needs them: each remakes the same artifact."""
+    config = tiny_config(iterations=3, candidates=2)
+    assert config.warm_start
+    url, _ = _drive(tmp_path, config)
+    engine = make_engine(url)
+    with session_scope(engine) as session:
+        its = {i.index: i for i in session.scalars(select(Iteration).where(Iteration.run_id == 1))}
+        models = {m.id: m for m in session.scalars(select(Model))}
+        deep, shallow = models[its[1].parent_model_id or 0], models[its[2].parent_model_id or 0]
+        assert shallow.parent_id == deep.id and deep.job_id and shallow.job_id
+        needing = session.scalars(
+            select(Job).where(Job.kind == JobKind.CANDIDATE, Job.iteration == 2)
+        ).first()
+        assert needing is not None
+        attempts = {j.id: j.attempts for j in session.scalars(select(Job))}
+        made = {m.id: (m.artifact_path, m.artifact_hash) for m in (deep, shallow)}
+        order = [deep.job_id, shallow.job_id, needing.id]
+    for path, _ in made.values():
+        Path(path).unlink()
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, 1, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    coordinator.jobs.run([needing.id])  # done: it is trained again too, as a remake
+    assert [s.key for s in dispatcher.submissions] == order
+    with session_scope(engine) as session:
+        for job_id in order:
+            job = session.get(Job, job_id)
+            assert job is not None and job.state == JobState.DONE
+            assert job.attempts == attempts[job_id] + 1
+        for model_id, (_, digest) in made.items():
+            model = session.get(Model, model_id)
+            assert model is not None and model.artifact_hash == digest
+            assert Path(model.artifact_path).is_file()
