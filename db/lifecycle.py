@@ -29,7 +29,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from db.models import Iteration, Job, Model, Run, utcnow
-from db.repository import StoredStateError
+from db.repository import StoredStateError, jobs_in_state
 from db.states import IterationState, JobKind, JobState, RunState
 
 _J, _R = JobState, RunState
@@ -160,9 +160,7 @@ def reopen_running_jobs(session: Session, run_id: int, *, error: str | None = No
     """The run's running jobs go back to `pending` (their attempts count): a coordinator that
     stopped (a crash, `kill -9`, Ctrl-C) left them unsettled, and they are submitted again.
     `error`, when given, says why on each."""
-    jobs = list(
-        session.scalars(select(Job).where(Job.run_id == run_id, Job.state == JobState.RUNNING))
-    )
+    jobs = jobs_in_state(session, run_id, JobState.RUNNING)
     for job in jobs:
         _check(JOB_TRANSITIONS, "job", job.id, job.state, JobState.PENDING)
         job.state = JobState.PENDING
@@ -174,9 +172,7 @@ def reopen_running_jobs(session: Session, run_id: int, *, error: str | None = No
 def retry_failed_jobs(session: Session, run_id: int) -> list[Job]:
     """The run's failed jobs go back to `pending` with no attempt made: `resume` of a failed
     run tries them again."""
-    jobs = list(
-        session.scalars(select(Job).where(Job.run_id == run_id, Job.state == JobState.FAILED))
-    )
+    jobs = jobs_in_state(session, run_id, JobState.FAILED)
     for job in jobs:
         _check(JOB_TRANSITIONS, "job", job.id, job.state, JobState.PENDING)
         job.state, job.attempts = JobState.PENDING, 0
