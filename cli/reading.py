@@ -70,8 +70,10 @@ def _print_run(data: dict[str, Any]) -> None:
         "jobs: " + ", ".join(f"{k} {v}" for k, v in sorted(data["jobs"].items())) + reused
     )
     console.print(
-        "sel.: on the selection episodes that chose the learner; held-out: on report episodes "
-        "no decision reads (ALGORITHM.md 7.1). Per feature: w_t / alpha_t / |SV_k|"
+        "sel.: on the selection episodes that chose the learner (episodes (sel.): how many per "
+        "candidate; confident: every margin at the selection confidence, ALGORITHM.md 7.2); "
+        "held-out: on report episodes no decision reads (7.1). Per feature: w_t / alpha_t / "
+        "|SV_k|"
     )
     print_table("iterations", _iteration_rows(data))
     for env_id in data.get("extra_eval_envs", []):
@@ -82,12 +84,15 @@ def _print_run(data: dict[str, Any]) -> None:
 
 def _iteration_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
+    sequential = any(it["confident_gamma"] is not None for it in data["iterations"])
     for it in data["iterations"]:
         row = {
             "t": it["index"],
             "state": it["state"],
             "gamma (sel.)": it["gamma"],
+            **({"gamma (sel., confident)": it["confident_gamma"]} if sequential else {}),
             "gamma (held-out)": it["report_gamma"],
+            "episodes (sel.)": _episodes_used(it["selection_episodes"]),
             "J": it["subdominance"],
             "return (sel.)": it["chosen_return"],
             "return (held-out)": it["report_return_mean"],
@@ -98,6 +103,13 @@ def _iteration_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
             row[f] = f"{fmt(it['weights'][f])} / {fmt(it['alphas'][f])} / {count}"
         rows.append(row)
     return rows
+
+
+def _episodes_used(per_slot: dict[str, int] | None) -> str:
+    """The selection episodes the learner choice read, per candidate slot: `12/12/3`."""
+    if not per_slot:
+        return "-"
+    return "/".join(str(per_slot[slot]) for slot in sorted(per_slot, key=int))
 
 
 def _extra_env_rows(data: dict[str, Any], env_id: str) -> list[dict[str, Any]]:

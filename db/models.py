@@ -24,6 +24,7 @@ from db.states import (
     JobState,
     ModelOrigin,
     PoolEventKind,
+    ResultKind,
     RunState,
 )
 
@@ -86,6 +87,13 @@ class Run(Base):
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     """the result model measured on the final report episodes (section 7.1; `status --json`'s
     `result`): written once, when the run is done"""
+    result_kind: Mapped[ResultKind | None] = mapped_column(StoredEnum(ResultKind))
+    """which kind of model `best_model_id` is (ALGORITHM.md 7.2): the best-so-far learner, or a
+    learner of the final retraining; null until the run's result model is decided"""
+    final_choice: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    """the final retraining's decision (`orchestrator.decisions.FinalChoice.as_json`): its best
+    learner and the best-so-far model, the gamma and J each was scored at, on how many
+    selection episodes; null without a final retraining"""
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
@@ -140,6 +148,16 @@ class Iteration(Base):
     mixture_gamma: Mapped[float | None]
     """`combine = mean`: gamma of the mixed learner that drove the update (`gamma` is the chosen
     model's own); null otherwise"""
+    confident_gamma: Mapped[float | None]
+    """sequential selection (ALGORITHM.md 7.2): the chosen model's gamma counting only the rows of
+    R on which every margin holds at the selection confidence; what best-so-far and the stop
+    rule read there. Null under the fixed rule, where they read `gamma`"""
+    selection_episodes: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    """per candidate slot, the selection episodes the learner choice compared it on (M under
+    the fixed rule; more after selection rounds, fewer than the leader's once it left)"""
+    chosen_episodes: Mapped[int | None]
+    """the selection episodes the chosen model's f*, gamma and the best-so-far comparison read
+    (its contest's, or more where its gamma of 1 on the means was tested further)"""
     report_episodes: Mapped[int | None]
     """held-out report episodes the chosen model and R were compared on (section 7.1)"""
     report_gamma: Mapped[float | None]

@@ -410,9 +410,14 @@ def reference_members(session: Session, run_id: int) -> list[Member]:
     return pool_members(session, run_id, after_iteration=-1)
 
 
-def pool_and_reference(session: Session, run_id: int) -> tuple[list[Member], list[Member]]:
-    """D now and R (D after iteration -1), in member order, from one replay of the events."""
+def pool_and_reference(
+    session: Session, run_id: int, *, after_iteration: int | None = None
+) -> tuple[list[Member], list[Member]]:
+    """D after `after_iteration` (None: now) and R (D after iteration -1), in member order,
+    from one replay of the events."""
     query = select(PoolEvent).where(PoolEvent.run_id == run_id)
+    if after_iteration is not None:
+        query = query.where(PoolEvent.iteration <= after_iteration)
     return _replayed(session.scalars(query.order_by(PoolEvent.iteration, PoolEvent.id)))
 
 

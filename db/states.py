@@ -45,11 +45,27 @@ class JobKind(StrEnum):
     """trains a novice of the initial pool (iteration -1)"""
     CANDIDATE = "candidate"
     """trains candidate i of iteration t"""
+    FINAL = "final_retrain"
+    """trains learner i of the final retraining (ALGORITHM.md 7.2): from scratch under the run's
+    final weights, after its last iteration T (iteration T + 1)"""
+    SELECTION = "selection"
+    """evaluates a candidate of iteration t as it is on more selection seeds, one round of a
+    sequential learner choice (ALGORITHM.md section 7.2; `model_id` names the evaluated model);
+    it trains nothing"""
     REPORT = "report"
     """evaluates a stored model as it is on held-out report seeds (ALGORITHM.md section 7.1), in
     jobs of at most `orchestrator.jobs.REPORT_CHUNK` episodes numbered by slot: the members of R
     (iteration -1), the chosen learner of iteration t and, after the last iteration, the run's
     result (iteration t); `model_id` names the evaluated model; it trains nothing"""
+
+
+class ResultKind(StrEnum):
+    """Which kind of model a run's result is (`runs.result_kind`, ALGORITHM.md 7.2)."""
+
+    BEST_SO_FAR = "best_so_far"
+    """the best learner of the run's iterations"""
+    FINAL_RETRAIN = "final_retrain"
+    """a learner of the final retraining, which beat the best-so-far model by the same rule"""
 
 
 class IterationState(StrEnum):
@@ -67,6 +83,9 @@ class PoolEventKind(StrEnum):
 class EpisodePurpose(StrEnum):
     """Which seeds an evaluation episode ran on (ALGORITHM.md section 7.1)."""
 
+    FINAL = "final_retrain"
+    """trains learner i of the final retraining (ALGORITHM.md 7.2): from scratch under the run's
+    final weights, after its last iteration T (iteration T + 1)"""
     SELECTION = "selection"
     """the M common seeds every decision reads"""
     REPORT = "report"
@@ -78,6 +97,8 @@ class ModelOrigin(StrEnum):
 
     POOL = "pool_init"
     CANDIDATE = "candidate"
+    FINAL = "final_retrain"
+    """a learner of the final retraining (ALGORITHM.md 7.2)"""
     TRAIN = "train"
     """`minsub-orch train`, outside any run"""
     IMPORT_SB3 = "import_sb3"

@@ -32,7 +32,7 @@ def initial_views(dialect: str) -> dict[str, str]:
 
 def views_for(dialect: str) -> dict[str, str]:
     """Every view of the head schema, for `sqlite` or `postgresql`."""
-    return {**initial_views(dialect), **REPORT_VIEWS, **DEMONSTRATOR_VIEWS}
+    return {**initial_views(dialect), **REPORT_VIEWS, **DEMONSTRATOR_VIEWS, **SELECTION_VIEWS}
 
 
 VIEWS: dict[str, str] = {
@@ -108,5 +108,33 @@ DEMONSTRATOR_VIEWS: dict[str, str] = {
         JOIN models m ON m.id = p.model_id
         LEFT JOIN demonstrators d ON d.run_id = p.run_id AND d.model_id = p.model_id
         WHERE p.event = 'join' AND p.iteration = -1
+    """,
+}
+
+# Views of migration 0008 (deciding on enough evidence, ALGORITHM.md section 7.2).
+SELECTION_VIEWS: dict[str, str] = {
+    # One row per candidate: the selection episodes it has (M from its training job, more from
+    # the selection rounds it was in), the rounds, and what its iteration decided.
+    "selection_decisions": """
+        SELECT j.run_id, j.iteration, j.slot AS candidate, j.model_id,
+               a."count" AS selection_episodes,
+               (SELECT COUNT(*) FROM jobs s
+                WHERE s.run_id = j.run_id AND s.kind = 'selection'
+                  AND s.iteration = j.iteration AND s.model_id = j.model_id) AS rounds,
+               CASE WHEN i.chosen_model_id = j.model_id THEN 1 ELSE 0 END AS chosen,
+               i.gamma AS selection_gamma, i.confident_gamma
+        FROM jobs j
+        JOIN runs r ON r.id = j.run_id
+        LEFT JOIN episode_arrays a
+          ON a.model_id = j.model_id AND a.env_id = r.env_id AND a.purpose = 'selection'
+        LEFT JOIN iterations i ON i.run_id = j.run_id AND i."index" = j.iteration
+        WHERE j.kind = 'candidate'
+    """,
+    # One row per run: its result model and which kind it is (the best-so-far learner, or a
+    # learner of the final retraining that beat it), with the result's held-out figures.
+    "run_results": """
+        SELECT id AS run_id, name, state, best_model_id AS result_model_id, result_kind,
+               final_choice, result
+        FROM runs
     """,
 }

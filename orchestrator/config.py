@@ -16,6 +16,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from minsub_core import MinSubParams
+from orchestrator.evidence import SelectionRule
 from orchestrator.seeding import eval_seeds, report_seeds
 from orchestrator.tracker_names import TrackerName
 
@@ -164,6 +165,34 @@ class MinSubConfig(_Strict):
         return self
 
 
+class SelectionConfig(_Strict):
+    """How many selection episodes a decision may spend (ALGORITHM.md section 7.2). The default,
+    `max_episodes` unset, is the fixed rule: every decision on the `eval_episodes` of each model's
+    training job, on the means."""
+
+    round_episodes: int = Field(default=5, ge=1)
+    """Selection episodes added per round to each model still in contention."""
+    max_episodes: int | None = Field(default=None, ge=1)
+    """The most selection episodes a model gets (at least `eval_episodes`); default
+    `eval_episodes`, the fixed rule. Above it, decisions are sequential: the learner choice runs
+    rounds with successive elimination, and best-so-far and the stop rule count gamma only where
+    every margin holds at `confidence`."""
+    confidence: float = Field(default=0.9, gt=0, lt=1)
+    """The probability the sequential rule is built to keep the truly best candidate with, and
+    that every margin of a gamma of 1 holds at (docs/DESIGN-NOTES.md measures it)."""
+
+
+class FinalRetrainConfig(_Strict):
+    """Learners trained from scratch under the run's final weights after its last iteration,
+    compared with the best-so-far model by the same rule; the winner is the run's result
+    (ALGORITHM.md 7.2). Off by default."""
+
+    seeds: int = Field(default=0, ge=0)
+    """How many (0: no final retraining), each with its own seed."""
+    timesteps: int | None = Field(default=None, gt=0)
+    """Training budget of each; default `candidate_timesteps`. Counted in the run's steps."""
+
+
 class ExperimentConfig(_Strict):
     """A whole MinSub run (ALGORITHM.md sections 1 to 7)."""
 
@@ -232,6 +261,10 @@ class ExperimentConfig(_Strict):
     `<storage>/run-N/tb/job-<id>`), `mlflow` (one MLflow run per run, at `MLFLOW_TRACKING_URI`,
     default `<storage>/mlflow.db`). `--tracker` adds to it. No tracker changes a decision or a
     job's key."""
+    selection: SelectionConfig = Field(default_factory=SelectionConfig)
+    """When a decision has read enough selection episodes (`[selection]`)."""
+    final_retrain: FinalRetrainConfig = Field(default_factory=FinalRetrainConfig)
+    """The final retraining (`[final_retrain]`)."""
     minsub: MinSubConfig = Field(default_factory=MinSubConfig)
     """The MinSub constants."""
     pool: PoolConfig = Field(
@@ -251,7 +284,15 @@ class ExperimentConfig(_Strict):
                 f"({self.final_report_episodes}): the per-iteration report uses the first "
                 "report_episodes of the final report seeds"
             )
-        selection = set(eval_seeds(self.seed, self.eval_episodes))
+        cap = self.selection.max_episodes
+        if cap is not None and cap < self.eval_episodes:
+            raise ValueError(
+                f"selection.max_episodes ({cap}) is below eval_episodes ({self.eval_episodes}): "
+                "every model has its training job's eval_episodes"
+            )
+        if cap is not None and cap > self.eval_episodes and self.eval_episodes < 2:
+            raise ValueError("sequential selection needs eval_episodes >= 2 (a spread to test)")
+        selection = set(eval_seeds(self.seed, self.selection_rule().max_episodes))
         clash = selection.intersection(report_seeds(self.seed, self.final_report_episodes))
         if clash:
             raise ValueError(
@@ -259,6 +300,15 @@ class ExperimentConfig(_Strict):
                 f"{self.seed}: choose another seed or fewer episodes"
             )
         return self
+
+    def selection_rule(self) -> SelectionRule:
+        """The rule every decision spends selection episodes by (`orchestrator.evidence`)."""
+        return SelectionRule(
+            first=self.eval_episodes,
+            round_episodes=self.selection.round_episodes,
+            max_episodes=self.selection.max_episodes or self.eval_episodes,
+            confidence=self.selection.confidence,
+        )
 
     def pool_size(self) -> int:
         """The largest size of D: `pool.size`, default the size of R."""

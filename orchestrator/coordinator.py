@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -25,14 +26,21 @@ from sqlalchemy.orm import Session
 from db import lifecycle
 from db import repository as repo
 from db.engine import session_scope
-from db.models import Iteration, Run
+from db.models import Iteration, Job, Run
 from db.states import IterationState, JobKind, JobState, RunState
 from db.values import Member
 from orchestrator.artifacts import run_folder
 from orchestrator.artifacts import storage_root as default_storage_root
 from orchestrator.config import ExperimentConfig, resolved_features
-from orchestrator.decisions import plan_pool, plan_update
+from orchestrator.decisions import (
+    UpdateInputs,
+    gather_evidence,
+    plan_final,
+    plan_pool,
+    plan_update,
+)
 from orchestrator.demonstrators import load_demonstrators, store_demonstrators
+from orchestrator.evidence import Evidence
 from orchestrator.failpoints import failpoint
 from orchestrator.features import FeatureStore
 from orchestrator.jobs import Dispatcher, JobRunner, new_jobs, train_weights
@@ -46,9 +54,11 @@ from orchestrator.progress import (
 )
 from orchestrator.recording import (
     read_update_inputs,
+    record_final,
     record_pool,
     record_reports,
     record_result,
+    record_selection_round,
     record_update,
 )
 from orchestrator.tracking import tensorboard_folder
@@ -105,7 +115,11 @@ class StageKind(StrEnum):
     POOL = "pool"
     """the initial pool's jobs (novices, `sb3` demonstrators), then `_finish_pool`"""
     ITERATION = "iteration"
-    """one iteration's candidates (open reports behind them), then `_apply_update`"""
+    """one iteration's candidates or one round of its learner contest (open reports behind
+    them), then `_apply_update`"""
+    FINAL = "final"
+    """the final retraining's learners after the last iteration T (iteration T + 1) or one
+    round of their contest, then `_decide_final`"""
     HELD_OUT = "held_out"
     """the reports still open after the last update, then `_finish_run`"""
 
@@ -197,6 +211,8 @@ class Coordinator:
                         self._finish_pool(session)
                     elif stage.kind == StageKind.ITERATION:
                         self._apply_update(session, stage.iteration)
+                    elif stage.kind == StageKind.FINAL:
+                        self._decide_final(session, stage.iteration)
                     else:
                         self._finish_run(session)
         except KeyboardInterrupt:
@@ -243,30 +259,14 @@ class Coordinator:
         self.log.info("run %s: driving from state %s", self.run_id, run.state)
 
     def _next_stage(self) -> Stage | None:
-        """The novices, then one stage per iteration (its candidates; open report jobs run
-        behind them), then the reports still open once the last iteration is updated."""
+        """What the run does next (`next_stage`); None once it is done or failed."""
         with session_scope(self.engine) as session:
-            run = repo.get_run(session, self.run_id)
-            if not run.state.is_active():
-                return None
-            reports = [j.id for j in repo.open_jobs(session, self.run_id, kind=JobKind.REPORT)]
-            current = repo.last_iteration(session, self.run_id)
-            if run.scales is None:
-                stage = Stage(StageKind.POOL, -1, self._open(session, JobKind.POOL, -1), ())
-                label = "pool initialisation"
-            elif current is not None and current.state == IterationState.TRAINING:
-                jobs = self._open(session, JobKind.CANDIDATE, current.index)
-                stage = Stage(StageKind.ITERATION, current.index, jobs, tuple(reports))
-                label = f"iteration {current.index}"
-            else:
-                stage = Stage(StageKind.HELD_OUT, -1, tuple(reports), ())
-                label = "held-out reports"
+            found = next_stage(session, self.run_id, self.config)
+        if found is not None:
+            stage, label = found
             self.observer.stage(label, jobs=len(stage.job_ids) + len(stage.background))
             return stage
-
-    def _open(self, session: Session, kind: JobKind, iteration: int) -> tuple[int, ...]:
-        jobs = repo.jobs_of(session, self.run_id, kind=kind, iteration=iteration)
-        return tuple(j.id for j in jobs if j.state.is_open())
+        return None
 
     def _heartbeat(self) -> None:
         if time.monotonic() - self._last_heartbeat >= self.heartbeat_every:
@@ -318,19 +318,14 @@ class Coordinator:
         record_pool(session, run, self.config, plan, self.features)
 
     def _apply_update(self, session: Session, t: int) -> None:
-        """ALGORITHM.md section 5, steps 3 to 6, and the next iteration: one transaction."""
+        """ALGORITHM.md section 5, steps 3 to 6, and the next iteration: one transaction; or,
+        while the learner contest needs more selection episodes (section 7.2), its next
+        round's jobs."""
         failpoint("before_update")
-        jobs = repo.jobs_of(session, self.run_id, kind=JobKind.CANDIDATE, iteration=t)
-        done = [j for j in jobs if j.state == JobState.DONE and j.model_id is not None]
-        if len(done) < self.config.min_candidates:
-            self._fail(
-                session,
-                f"iteration {t}: {len(done)} of {len(jobs)} candidates done, fewer than "
-                f"min_candidates={self.config.min_candidates}; resume after fixing the cause",
-            )
+        if (gathered := self._evidence(session, t, JobKind.CANDIDATE)) is None:
             return
-        inputs = read_update_inputs(session, self.run_id, t, done, self.features, self.config)
-        plan = plan_update(inputs, self.config, self.params)
+        inputs, evidence = gathered
+        plan = plan_update(inputs, self.config, self.params, evidence)
         if self.config.augmentation:
             failpoint("augmentation")  # inside the update's transaction: a kill rolls it back
         run, it = repo.get_run(session, self.run_id), repo.get_iteration(session, self.run_id, t)
@@ -341,6 +336,31 @@ class Coordinator:
         if plan.stop:
             self.log.info("run %s: last iteration %s; best %s", run.id, t, plan.best)
 
+    def _decide_final(self, session: Session, t: int) -> None:
+        """The final retraining's learners (iteration T + 1) against the best-so-far model:
+        the run's result model (ALGORITHM.md 7.2), or the next round of their contest."""
+        if (gathered := self._evidence(session, t, JobKind.FINAL)) is None:
+            return
+        choice = plan_final(gathered[0], self.config, self.params, gathered[1])
+        record_final(session, repo.get_run(session, self.run_id), self.config, choice)
+        self.log.info("run %s: the result is %s model %s", self.run_id, choice.kind, choice.winner)
+
+    def _evidence(
+        self, session: Session, t: int, kind: JobKind
+    ) -> tuple[UpdateInputs, Evidence] | None:
+        """Iteration t's inputs and complete evidence (`_gathered`); None when the run failed
+        for want of them, or when a selection round was added instead (section 7.2)."""
+        try:
+            inputs, evidence = _gathered(session, self, t, kind)
+        except _Undecidable as err:
+            self._fail(session, f"{err}; see `minsub-orch status {self.run_id}` and resume "
+                       "after fixing the cause")  # fmt: skip
+            return None
+        if evidence.needed:
+            self.log.info("run %s, %s: a selection round for %s", self.run_id, t, evidence.needed)
+            return None
+        return inputs, evidence
+
     def _finish_run(self, session: Session) -> None:
         """The last reports are in: the run's result, and the run is done."""
         run = repo.get_run(session, self.run_id)
@@ -350,3 +370,71 @@ class Coordinator:
     def _tell(self, reported: list[Iteration]) -> None:
         for it in reported:
             self.observer.reported(summary_of(it, iterations=self.config.iterations))
+
+
+def next_stage(session: Session, run_id: int, config: ExperimentConfig) -> tuple[Stage, str] | None:
+    """The novices, then one stage per iteration (its candidates, then each selection round;
+    open report jobs run behind them), then the final retraining (when configured), then the
+    reports still open; each with a label for people. None once the run is done or failed."""
+    run = repo.get_run(session, run_id)
+    if not run.state.is_active():
+        return None
+
+    def open_jobs(kind: JobKind, iteration: int) -> tuple[int, ...]:
+        jobs = repo.jobs_of(session, run_id, kind=kind, iteration=iteration)
+        return tuple(j.id for j in jobs if j.state.is_open())
+
+    reports = tuple(j.id for j in repo.open_jobs(session, run_id, kind=JobKind.REPORT))
+    current = repo.last_iteration(session, run_id)
+    if run.scales is None:
+        return Stage(StageKind.POOL, -1, open_jobs(JobKind.POOL, -1), ()), "pool initialisation"
+    if current is not None and current.state == IterationState.TRAINING:
+        t = current.index
+        jobs = open_jobs(JobKind.CANDIDATE, t) + open_jobs(JobKind.SELECTION, -1)  # R's first
+        jobs += open_jobs(JobKind.SELECTION, t)
+        return Stage(StageKind.ITERATION, t, jobs, reports), f"iteration {t}"
+    if current is not None and config.final_retrain.seeds and not run.result_kind:
+        after = current.index + 1
+        jobs = open_jobs(JobKind.FINAL, after) + open_jobs(JobKind.SELECTION, after)
+        return Stage(StageKind.FINAL, after, jobs, reports), "final retraining"
+    return Stage(StageKind.HELD_OUT, -1, reports, ()), "held-out reports"
+
+
+class _Undecidable(Exception):
+    """An iteration's jobs did not store what its decision needs (the message says what)."""
+
+
+def _gathered(
+    session: Session, coordinator: Coordinator, t: int, kind: JobKind
+) -> tuple[UpdateInputs, Evidence]:
+    """Iteration t's inputs and evidence, from its `kind` jobs' models (candidates, or the final
+    retraining's learners); when the evidence is not complete, the next round's jobs are added
+    in the same transaction (`record_selection_round`)."""
+    run_id, config = coordinator.run_id, coordinator.config
+    jobs = repo.jobs_of(session, run_id, kind=kind, iteration=t)
+    rounds = repo.jobs_of(session, run_id, kind=JobKind.SELECTION, iteration=t)
+    rounds_of_r = repo.jobs_of(session, run_id, kind=JobKind.SELECTION, iteration=-1)
+    done = [j for j in jobs if j.state == JobState.DONE and j.model_id is not None]
+    if message := _cannot_decide(t, len(jobs), len(done), rounds + rounds_of_r, config):
+        raise _Undecidable(message)
+    inputs = read_update_inputs(session, run_id, t, done, coordinator.features, config)
+    evidence = gather_evidence(inputs, config, coordinator.params)
+    if evidence.needed:
+        record_selection_round(
+            session, config, run_id, t, needed=evidence.needed, first_slot=len(rounds)
+        )
+    return inputs, evidence
+
+
+def _cannot_decide(
+    t: int, candidates: int, done: int, rounds: Sequence[Job], config: ExperimentConfig
+) -> str | None:
+    """Why iteration t's update cannot be decided on what its jobs stored, if it cannot."""
+    if done < config.min_candidates:
+        return (
+            f"iteration {t}: {done} of {candidates} candidates done, fewer than "
+            f"min_candidates={config.min_candidates}"
+        )
+    if failed := [j for j in rounds if j.state != JobState.DONE]:
+        return f"iteration {t}: {len(failed)} selection round job(s) failed"
+    return None

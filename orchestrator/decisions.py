@@ -5,8 +5,11 @@ The coordinator reads the inputs from the database, calls these, and writes what
 
 - `plan_pool(...)`: after the novices are evaluated, the scales s_k, R's join events, w_0,
   alpha_0 and iteration 0's parent (ALGORITHM.md sections 1, 5 and 6);
-- `plan_update(inputs)`: after iteration t's candidates are evaluated, the chosen learner, the
-  MinSub update, the support sets, the pool's changes, best-so-far, the stop rule and the next
+- `learner_contest(inputs)`: after iteration t's candidates are evaluated (and after each
+  selection round), which candidate leads and whether the contenders need more selection
+  episodes (section 7.2);
+- `plan_update(inputs, contest)`: once the contest is decided, the chosen learner, the MinSub
+  update, the support sets, the pool's changes, best-so-far, the stop rule and the next
   iteration (sections 4 to 7).
 
 Arrays are normalised features: a model's episodes `(M, K)`, D `(N, K)`, vectors `(K,)`.
@@ -16,11 +19,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from db.states import PoolEventKind
+from db.states import PoolEventKind, ResultKind
 from db.values import Member
 from minsub_core import (
     IterationUpdate,
@@ -37,6 +41,13 @@ from minsub_core import (
     subdominance,
 )
 from orchestrator.config import ExperimentConfig
+from orchestrator.evidence import (
+    Contest,
+    Evidence,
+    Reference,
+    confident_dominance,
+    contest,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -172,13 +183,15 @@ class Candidate:
     seed: int
     model_id: int
     episodes: FloatArray
-    """its normalised features per selection episode, `(M, K)`"""
+    """its normalised features per selection episode, `(n, K)` by seed index (n >= M: more
+    after selection rounds)"""
     return_mean: float
 
 
 @dataclass(frozen=True)
 class BestSoFar:
-    """The incumbent best learner (section 5): compared by (gamma, J, iteration)."""
+    """The incumbent best learner (section 5): compared by (gamma, J, iteration), gamma as the
+    decisions count it (at the selection confidence when sequential, section 7.2)."""
 
     iteration: int
     model_id: int
@@ -203,11 +216,20 @@ class UpdateInputs:
     reference: tuple[Member, ...]
     """R, the initial pool"""
     member_features: Mapping[int, FloatArray]
-    """per model of D and R, its normalised episode features `(M, K)`"""
+    """per model of D and R, its normalised selection episode features (a trained member's
+    first M, `(M, K)`; a demonstrator without a policy: all of its own)"""
+    paired: frozenset[int]
+    """the member ranks of R whose episodes are on the run's selection seeds (policies)"""
+    reference_episodes: Mapping[int, FloatArray]
+    """per model of R, all its normalised selection episodes `(n, K)` by seed index (more than
+    M under sequential selection: what margins are tested on)"""
     incumbent: BestSoFar | None
     """best-so-far after iteration t - 1 (None at t = 0)"""
+    incumbent_episodes: FloatArray | None
+    """the incumbent's normalised selection episodes `(n, K)`, all stored (None at t = 0)"""
     recent_gammas: tuple[float | None, ...]
-    """gamma of iterations t - patience + 1 .. t - 1 (those that exist)"""
+    """gamma (as the decisions count it) of iterations t - patience + 1 .. t - 1 (those that
+    exist)"""
 
 
 @dataclass(frozen=True)
@@ -224,7 +246,15 @@ class UpdatePlan:
     chosen_J: float
     """J of the chosen model's own features at alpha_t"""
     chosen_dominance: Dominance
-    """the chosen model's own gammas against R: what is reported, scored and stopped on"""
+    """the chosen model's own gammas against R on the means: what is reported, and (fixed rule)
+    scored and stopped on"""
+    confident_gamma: float | None
+    """sequential selection: gamma counted only where every margin holds at the selection
+    confidence (section 7.2), what best-so-far and the stop rule read; None under the fixed rule"""
+    selection_episodes: dict[int, int]
+    """per candidate slot, the selection episodes the learner contest compared it on"""
+    chosen_episodes: int
+    """the chosen learner's selection episodes its f*, gamma and best-so-far read"""
     returns: FloatArray
     """every done candidate's mean return `(S,)`"""
     return_iqm: float
@@ -249,23 +279,155 @@ class SupportSet:
     hinges: list[float]
 
 
-def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams) -> UpdatePlan:
-    """Section 5, steps 3 to 6, augmentation (section 6), best-so-far and the stop rule."""
+def learner_contest(
+    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams
+) -> Contest:
+    """The learner choice of section 5, step 3, as a contest on paired selection episodes
+    (section 7.2): J against D at alpha_t, ties to the lowest seed (`choose_learner`). Under
+    the fixed rule, one look at the M episodes: the lowest J."""
+    demos, _, _ = demonstration_matrix(
+        inputs.member_features, inputs.members, mode=config.demonstrations
+    )
+    seeds = [c.seed for c in inputs.candidates]
+
+    def statistic(f: FloatArray) -> float:
+        return subdominance(f, demos, inputs.alphas, lam=params.lam)
+
+    def choose(means: FloatArray, contenders: Sequence[int]) -> int:
+        own = [seeds[i] for i in contenders]
+        return choose_learner(means, demos, inputs.alphas, lam=params.lam, seeds=own)
+
+    return contest(
+        [c.episodes for c in inputs.candidates],
+        statistic=statistic,
+        choose=choose,
+        rule=config.selection_rule(),
+    )
+
+
+def gather_evidence(
+    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams
+) -> Evidence:
+    """Whether iteration t can be decided on what is stored, and on which episodes
+    (ALGORITHM.md 7.2): the learner contest (`learner_contest`); then, under sequential
+    selection, more rounds for the chosen one while its gamma is 1 on the means but not at the
+    confidence (the stop rule's evidence), up to `max_episodes`; then the incumbent best-so-far
+    topped up to as many episodes as the chosen one is judged on, so that the two are compared
+    on the same paired seeds. Each step reads only stored prefixes `[0, n)`."""
+    decided = learner_contest(inputs, config, params)
+    if decided.needed is not None:
+        wanted = {
+            inputs.candidates[i].model_id: (len(inputs.candidates[i].episodes), decided.needed)
+            for i in decided.contenders
+        }
+        return Evidence(decided, decided.episodes, wanted)
+    rule = config.selection_rule()
+    if not rule.sequential:
+        return Evidence(decided, decided.episodes)
+    chosen = inputs.candidates[decided.leader]
+    judged = decided.episodes
+    for n in (n for n in rule.looks() if n >= decided.episodes):
+        if len(chosen.episodes) < n:
+            return Evidence(decided, judged, {chosen.model_id: (len(chosen.episodes), n)})
+        judged = n
+        if _gamma_settled(inputs, config, params, chosen.episodes[:n]):
+            break
+    incumbent, episodes = inputs.incumbent, inputs.incumbent_episodes
+    if incumbent is not None and episodes is not None and len(episodes) < judged:
+        return Evidence(decided, judged, {incumbent.model_id: (len(episodes), judged)})
+    return Evidence(decided, judged)
+
+
+def _gamma_settled(
+    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams, episodes: FloatArray
+) -> bool:
+    """No more episodes would change the stop rule's reading: gamma on the means is below 1,
+    or it is 1 at the selection confidence too."""
+    reference, _, _ = demonstration_matrix(
+        inputs.member_features, inputs.reference, mode=config.demonstrations
+    )
+    if dominance(episodes.mean(axis=0), reference, tol=params.dominance_tol) < 1.0:
+        return True
+    return _confident_gamma(inputs, config, params, episodes) == 1.0
+
+
+def reference_rows(inputs: UpdateInputs, *, mode: str) -> list[Reference]:
+    """R's demonstration rows for `confident_dominance`: a member's episodes (`models`), paired
+    when it is a policy, or each of its first M episodes as a row known exactly
+    (`trajectories`, as R's matrix has them)."""
+    rows: list[Reference] = []
+    for member in sorted(inputs.reference, key=lambda m: m.member_rank):
+        if mode == "models":
+            episodes = inputs.reference_episodes[member.model_id]
+        else:
+            episodes = inputs.member_features[member.model_id]
+        if mode == "models":
+            rows.append(Reference(episodes, paired=member.member_rank in inputs.paired))
+        else:
+            rows.extend(Reference(row[None, :], paired=False) for row in episodes)
+    return rows
+
+
+def _mixture(inputs: UpdateInputs, config: ExperimentConfig) -> FloatArray:
+    """f* under `combine = mean`: the mean of every candidate's first M episodes (each
+    candidate counts alike, however many rounds it was in)."""
+    first = [c.episodes[: config.eval_episodes] for c in inputs.candidates]
+    return np.concatenate(first).mean(axis=0)
+
+
+def _own_measures(
+    config: ExperimentConfig,
+    params: MinSubParams,
+    own: FloatArray,
+    demos: FloatArray,
+    reference: FloatArray,
+    update: IterationUpdate,
+) -> tuple[float, Dominance]:
+    """J at alpha_t and the gammas of the chosen model's own features `own` `(K,)`."""
+    if config.combine == "mean":
+        # The mixture drives the update; the chosen model stands for it with its own features.
+        alphas = update.alpha
+        return (
+            subdominance(own, demos, alphas, lam=params.lam),
+            Dominance.of(own, reference, tol=params.dominance_tol),
+        )
+    dominance = Dominance(update.gamma, update.gamma_exact, update.gamma_strict, update.gamma_k)
+    return update.J, dominance
+
+
+def _confident_gamma(
+    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams, episodes: FloatArray
+) -> float | None:
+    """The chosen model's gamma at the selection confidence (section 7.2), from its selection
+    episodes `(n, K)`; None under the fixed rule."""
+    rule = config.selection_rule()
+    if not rule.sequential:
+        return None
+    rows = reference_rows(inputs, mode=config.demonstrations)
+    return confident_dominance(episodes, rows, tol=params.dominance_tol, confidence=rule.confidence)
+
+
+def plan_update(
+    inputs: UpdateInputs,
+    config: ExperimentConfig,
+    params: MinSubParams,
+    evidence: Evidence | None = None,
+) -> UpdatePlan:
+    """Section 5, steps 3 to 6, augmentation (section 6), best-so-far and the stop rule, once
+    the `evidence` is complete (`gather_evidence`, gathered when not given)."""
     t, names = inputs.t, inputs.features
     mode = config.demonstrations
+    if (evidence := evidence or gather_evidence(inputs, config, params)).needed:
+        raise ValueError(f"iteration {t}: selection episodes missing: {evidence.needed}")
+    decided = evidence.contest
     demos, owners, seed_index = demonstration_matrix(
         inputs.member_features, inputs.members, mode=mode
     )
     reference, _, _ = demonstration_matrix(inputs.member_features, inputs.reference, mode=mode)
-    candidates = np.stack([c.episodes.mean(axis=0) for c in inputs.candidates])
-    chosen_index = choose_learner(
-        candidates, demos, inputs.alphas, lam=params.lam, seeds=[c.seed for c in inputs.candidates]
-    )
-    chosen = inputs.candidates[chosen_index]
-    if config.combine == "mean":
-        learner = np.concatenate([c.episodes for c in inputs.candidates]).mean(axis=0)
-    else:
-        learner = candidates[chosen_index]
+    chosen = inputs.candidates[decided.leader]
+    own_episodes = chosen.episodes[: evidence.judged]
+    own = own_episodes.mean(axis=0)
+    learner = _mixture(inputs, config) if config.combine == "mean" else own
     initial = config.minsub.initial_weights(names)
     w0 = np.array([initial[f] for f in names])
     update = minsub_update(
@@ -278,22 +440,16 @@ def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubPa
         reference=reference,
         params=params,
     )
-    if config.combine == "mean":
-        # The mixture drives the update; the chosen model stands for it with its own features.
-        own = candidates[chosen_index]
-        chosen_J = subdominance(own, demos, inputs.alphas, lam=params.lam)
-        chosen_dominance = Dominance.of(own, reference, tol=params.dominance_tol)
-    else:
-        chosen_J = update.J
-        chosen_dominance = Dominance(
-            update.gamma, update.gamma_exact, update.gamma_strict, update.gamma_k
-        )
+    chosen_J, chosen_dominance = _own_measures(config, params, own, demos, reference, update)
+    confident = _confident_gamma(inputs, config, params, own_episodes)
     returns = np.array([c.return_mean for c in inputs.candidates])
     changes: tuple[PoolChange, ...] = ()
-    if config.augmentation:
+    if config.augmentation:  # section 6
         changes = augmentation(inputs, config, learner_id=chosen.model_id, w_next=update.w_next)
+    gamma = chosen_dominance.gamma if confident is None else confident
+    incumbent = _incumbent_now(inputs, config, params, demos, evidence.judged)
     best, stop, next_iteration = _what_follows(
-        inputs, config, chosen.model_id, chosen_dominance.gamma, chosen_J, update
+        inputs, config, incumbent, (chosen.model_id, gamma, chosen_J), update
     )
     return UpdatePlan(
         t=t,
@@ -303,6 +459,12 @@ def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubPa
         update=update,
         chosen_J=chosen_J,
         chosen_dominance=chosen_dominance,
+        confident_gamma=confident,
+        selection_episodes={
+            c.slot: n
+            for c, n in zip(inputs.candidates, decided.used(len(inputs.candidates)), strict=True)
+        },
+        chosen_episodes=evidence.judged,
         returns=returns,
         return_iqm=interquartile_mean(returns),
         support_sets=support_sets(names, update, inputs.members, owners, seed_index),
@@ -313,17 +475,120 @@ def plan_update(inputs: UpdateInputs, config: ExperimentConfig, params: MinSubPa
     )
 
 
+def _incumbent_now(
+    inputs: UpdateInputs,
+    config: ExperimentConfig,
+    params: MinSubParams,
+    demos: FloatArray,
+    judged: int,
+) -> BestSoFar | None:
+    """The incumbent as the challenger is compared with it: as stored under the fixed rule;
+    under sequential selection, scored again on the challenger's paired seeds `[0, judged)`,
+    gamma at the confidence and J at alpha_t against D_t (ALGORITHM.md 7.2)."""
+    best, episodes = inputs.incumbent, inputs.incumbent_episodes
+    if best is None or episodes is None or not config.selection_rule().sequential:
+        return best
+    gamma, J = _scored(inputs, config, params, demos, episodes[:judged])
+    return BestSoFar(best.iteration, best.model_id, gamma, J)
+
+
+def _scored(
+    inputs: UpdateInputs,
+    config: ExperimentConfig,
+    params: MinSubParams,
+    demos: FloatArray,
+    episodes: FloatArray,
+) -> tuple[float, float]:
+    """A model's (gamma, J) on its selection episodes `(n, K)` as decisions read them now:
+    gamma against R (at the selection confidence under sequential selection, on the mean
+    otherwise), J at alpha_t against `demos` (D_t)."""
+    mean = episodes.mean(axis=0)
+    confident = _confident_gamma(inputs, config, params, episodes)
+    if confident is None:
+        reference, _, _ = demonstration_matrix(
+            inputs.member_features, inputs.reference, mode=config.demonstrations
+        )
+        gamma = float(dominance(mean, reference, tol=params.dominance_tol))
+    else:
+        gamma = confident
+    return gamma, subdominance(mean, demos, inputs.alphas, lam=params.lam)
+
+
+@dataclass(frozen=True)
+class FinalChoice:
+    """The final retraining's decision (ALGORITHM.md 7.2): its best learner against the
+    best-so-far model, both scored on the same selection seeds at the final alpha against the
+    final D (`_scored`), compared as best-so-far compares (`is_better`; a tie keeps the
+    best-so-far model, the earlier)."""
+
+    kind: ResultKind
+    winner: int
+    """the model id of the run's result"""
+    learner: Candidate
+    """the final retraining's best learner (its learner contest's winner)"""
+    learner_score: tuple[float, float]
+    """its (gamma, J)"""
+    incumbent: BestSoFar
+    """the best-so-far model, its gamma and J as scored here"""
+    episodes: int
+    """the selection episodes both were scored on"""
+    learner_iteration: int
+    """T + 1: where the final retraining's jobs are numbered, after the last iteration T"""
+
+    def as_json(self) -> dict[str, Any]:
+        """What `runs.final_choice` keeps."""
+        return {
+            "kind": str(self.kind),
+            "winner": self.winner,
+            "learner": self.learner.model_id,
+            "learner_slot": self.learner.slot,
+            "learner_gamma": self.learner_score[0],
+            "learner_J": self.learner_score[1],
+            "best_so_far": self.incumbent.model_id,
+            "best_so_far_iteration": self.incumbent.iteration,
+            "best_so_far_gamma": self.incumbent.gamma,
+            "best_so_far_J": self.incumbent.J,
+            "episodes": self.episodes,
+            "learner_iteration": self.learner_iteration,
+        }
+
+
+def plan_final(
+    inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams, evidence: Evidence
+) -> FinalChoice:
+    """The run's result after a final retraining: `inputs` as `read_update_inputs` reads them
+    for t = T + 1 (the learners are its candidates, the incumbent the best-so-far model), once
+    the `evidence` is complete."""
+    best, episodes = inputs.incumbent, inputs.incumbent_episodes
+    if evidence.needed or best is None or episodes is None:
+        raise ValueError("the final retraining is decided on complete evidence and an incumbent")
+    demos, _, _ = demonstration_matrix(
+        inputs.member_features, inputs.members, mode=config.demonstrations
+    )
+    learner = inputs.candidates[evidence.contest.leader]
+    n = evidence.judged
+    ours = _scored(inputs, config, params, demos, learner.episodes[:n])
+    theirs = BestSoFar(
+        best.iteration, best.model_id, *_scored(inputs, config, params, demos, episodes[:n])
+    )
+    if is_better((*ours, inputs.t), (theirs.gamma, theirs.J, theirs.iteration)):
+        kind, winner = ResultKind.FINAL_RETRAIN, learner.model_id
+    else:
+        kind, winner = ResultKind.BEST_SO_FAR, best.model_id
+    return FinalChoice(kind, winner, learner, ours, theirs, n, inputs.t)
+
+
 def _what_follows(
     inputs: UpdateInputs,
     config: ExperimentConfig,
-    chosen_id: int,
-    gamma: float,
-    chosen_J: float,
+    best: BestSoFar | None,
+    challenger: tuple[int, float, float],
     update: IterationUpdate,
 ) -> tuple[BestSoFar, bool, NextIteration | None]:
-    """Best-so-far (section 5), the stop rule, and iteration t + 1 unless the run stops."""
+    """Best-so-far (section 5) between `best` and the `challenger` (model id, gamma, J), the
+    stop rule, and iteration t + 1 unless the run stops."""
     t, names = inputs.t, inputs.features
-    best = inputs.incumbent
+    chosen_id, gamma, chosen_J = challenger
     incumbent = None if best is None else (best.gamma, best.J, best.iteration)
     if best is None or is_better((gamma, chosen_J, t), incumbent):
         best = BestSoFar(t, chosen_id, gamma, chosen_J)
@@ -375,7 +640,11 @@ def augmentation(
     joined = Member(learner_id, len(config.pool.member_names()) + t)
     changes = [PoolChange(joined, PoolEventKind.JOIN, f"chosen learner of iteration {t}")]
     features = dict(inputs.member_features)
-    features[learner_id] = next(c.episodes for c in inputs.candidates if c.model_id == learner_id)
+    # The learner joins with its first M episodes, as many as every other trained member has.
+    first = config.eval_episodes
+    features[learner_id] = next(
+        c.episodes[:first] for c in inputs.candidates if c.model_id == learner_id
+    )
     current = [*inputs.members, joined]
     while len(current) > config.pool_size():
         demos, owners, _ = demonstration_matrix(features, current, mode=config.demonstrations)

@@ -58,8 +58,9 @@ class FeatureSpace:
 
 
 class FeatureStore:
-    """The normalised features of a run's models, read from stored episodes and cached (stored
-    episodes never change): what every decision of an update reads."""
+    """The normalised features of a run's models, read from stored episodes and cached (a stored
+    episode never changes; a selection round adds episodes, and `forget` drops the model's
+    entry): what every decision of an update reads."""
 
     def __init__(self, space: FeatureSpace, env_id: str, mode: str) -> None:
         self.space = space
@@ -89,6 +90,10 @@ class FeatureStore:
         """Per model, the unscaled `(M, K)` features (what the scales are computed from)."""
         tables = repo.episodes_of(session, model_ids, self.env_id).by_model()
         return {m: self.space.raw(tables[m]) for m in model_ids}
+
+    def forget(self, model_id: int) -> None:
+        """Model `model_id` has more selection episodes stored: read them again when asked."""
+        self._cache.pop(model_id, None)
 
     def normalised(self, session: Session, model_ids: Sequence[int]) -> dict[int, FloatArray]:
         """Per model, the normalised `(M, K)` features of its episodes on the run's env."""

@@ -62,6 +62,14 @@ def train_weights(config: ExperimentConfig, w: Mapping[str, float]) -> dict[str,
     }
 
 
+_SEED_PATHS: dict[JobKind, Callable[[int, int], tuple[str | int, ...]]] = {
+    JobKind.POOL: lambda _, slot: ("pool", slot),
+    JobKind.CANDIDATE: lambda iteration, slot: ("candidate", iteration, slot),
+    JobKind.FINAL: lambda _, slot: ("final", slot),
+}
+"""What a training job's seed is derived from (`orchestrator.seeding`)."""
+
+
 def new_jobs(
     session: Session,
     config: ExperimentConfig,
@@ -78,7 +86,7 @@ def new_jobs(
     parent_hash = None if parent is None else parent.artifact_hash
     jobs = []
     for slot, (w, steps) in enumerate(zip(weights, timesteps, strict=True)):
-        path = ("pool", slot) if kind == JobKind.POOL else ("candidate", iteration, slot)
+        path = _SEED_PATHS[kind](iteration, slot)
         seed = derive_seed(config.seed, *path)
         spec = JobSpec(
             train=TrainSpec(

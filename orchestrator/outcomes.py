@@ -26,13 +26,17 @@ from db.states import EpisodePurpose, JobKind, JobState, ModelOrigin
 from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
 from orchestrator.config import ExperimentConfig
 from orchestrator.features import FeatureStore
-from orchestrator.seeding import report_seeds
+from orchestrator.seeding import eval_seeds, report_seeds
 from workers.numerics import difference as numerics_difference
 from workers.outcome import TaskOutcome
 from workers.rollout import EpisodeRecord
 from workers.specs import JobSpec
 
-TRAINED_ORIGIN = {JobKind.POOL: ModelOrigin.POOL, JobKind.CANDIDATE: ModelOrigin.CANDIDATE}
+TRAINED_ORIGIN = {
+    JobKind.POOL: ModelOrigin.POOL,
+    JobKind.CANDIDATE: ModelOrigin.CANDIDATE,
+    JobKind.FINAL: ModelOrigin.FINAL,
+}
 """The origin of a model a training job of each kind makes."""
 
 
@@ -69,6 +73,10 @@ class TrackedJob:
         if self.kind == JobKind.REPORT:
             what = "pool" if self.iteration < 0 else f"t={self.iteration}"
             return f"report ({what}): model {self.spec.parent_model_id} #{self.slot}"
+        if self.kind == JobKind.FINAL:
+            return f"final retraining #{self.slot}"
+        if self.kind == JobKind.SELECTION:
+            return f"t={self.iteration} selection: model {self.spec.parent_model_id} #{self.slot}"
         return f"t={self.iteration} seed #{self.slot}"
 
     @classmethod
@@ -238,10 +246,10 @@ class OutcomeWriter:
 
     def _seeds(self, job: TrackedJob) -> Sequence[int]:
         """The seeds an evaluation's episodes are numbered on: the run's report seeds for a
-        report, the job's own (the run's selection seeds) otherwise."""
+        report, its selection seeds (up to `selection.max_episodes`) otherwise."""
         if job.purpose == EpisodePurpose.REPORT:
             return report_seeds(self.config.seed, self.config.final_report_episodes)
-        return job.spec.eval_seeds
+        return eval_seeds(self.config.seed, self.config.selection_rule().max_episodes)
 
     def _check_path(self, session: Session, done: Job) -> None:
         """Warn, once per run, when `done` comes from a run created on another numeric path."""
@@ -303,7 +311,10 @@ class OutcomeWriter:
     ) -> None:
         """The job is done with `model` (the one it trained, or the one it evaluated), whose
         episodes are stored (`written`: those of a new model, as written); a report changes no
-        model's description."""
+        model's description; a selection round adds to the model's selection episodes, which the
+        feature store then reads again."""
+        if job.kind == JobKind.SELECTION:
+            self.features.forget(model.id)
         if self.features.space.scales is not None and job.kind != JobKind.REPORT:
             self.features.describe(session, model, written)
         lifecycle.settle_job(row, model_id=model.id, reused_job_id=reused_job_id)

@@ -4,6 +4,7 @@ session, so that a whole stage transition commits or rolls back as one transacti
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -12,12 +13,13 @@ from sqlalchemy.orm import Session
 from db import lifecycle
 from db import repository as repo
 from db.models import Iteration, Job, Run
-from db.states import IterationState, JobKind, JobState, RunState
+from db.states import IterationState, JobKind, JobState, ResultKind, RunState
 from minsub_core import learning_rate
 from orchestrator.config import ExperimentConfig
 from orchestrator.decisions import (
     BestSoFar,
     Candidate,
+    FinalChoice,
     NextIteration,
     PoolChange,
     PoolPlan,
@@ -27,8 +29,8 @@ from orchestrator.decisions import (
 )
 from orchestrator.features import FeatureStore
 from orchestrator.held_out import compare, summarise_result
-from orchestrator.jobs import new_jobs, new_report_jobs, train_weights
-from orchestrator.seeding import derive_seed
+from orchestrator.jobs import new_evaluation_jobs, new_jobs, new_report_jobs, train_weights
+from orchestrator.seeding import derive_seed, eval_seeds
 
 
 def schedule_iteration(
@@ -57,6 +59,29 @@ def schedule_iteration(
         timesteps=[config.candidate_timesteps] * config.candidates,
         parent=parent,
     )
+
+
+def record_selection_round(
+    session: Session,
+    config: ExperimentConfig,
+    run_id: int,
+    iteration: int,
+    *,
+    needed: Mapping[int, tuple[int, int]],
+    first_slot: int,
+) -> None:
+    """One round of iteration t's selection (ALGORITHM.md 7.2): each model of `needed` (model id
+    -> (episodes it has, episodes it needs)) evaluated on the selection seeds it lacks, one job
+    each, numbered from `first_slot`."""
+    stored = repo.models_by_id(session, list(needed))
+    for slot, (model_id, (have, want)) in enumerate(sorted(needed.items()), start=first_slot):
+        seeds = eval_seeds(config.seed, want)[have:]
+        if not seeds:
+            raise repo.StoredStateError(f"model {model_id} has the {want} episodes asked for")
+        new_evaluation_jobs(
+            session, config, run_id=run_id, kind=JobKind.SELECTION, iteration=iteration,
+            models={slot: stored[model_id]}, seeds=seeds,
+        )  # fmt: skip
 
 
 def record_pool_changes(
@@ -97,6 +122,14 @@ def record_pool(
         models=evaluable,
         episodes=slice(0, config.final_report_episodes),
     )
+    # Sequential selection tests margins against R on paired seeds: R's policies get every
+    # selection seed once, before iteration 0 is decided (ALGORITHM.md 7.2).
+    rule = config.selection_rule()
+    if rule.sequential:
+        record_selection_round(
+            session, config, run.id, -1, first_slot=0,
+            needed={m.id: (rule.first, rule.max_episodes) for m in evaluable},
+        )  # fmt: skip
     lifecycle.set_run_state(run, RunState.RUNNING)
 
 
@@ -128,7 +161,7 @@ def record_update(
     # The next iteration's jobs first (their ids then read in iteration order), then the
     # report of this one's chosen learner and, after the last iteration, the run's result: the
     # best-so-far model on the rest of the final report seeds (its iteration's report job
-    # evaluates the first `report_episodes`).
+    # evaluates the first `report_episodes`), or first the final retraining's learners.
     if plan.next_iteration is not None:
         schedule_iteration(session, config, run.id, plan.next_iteration)
     chosen = repo.get_model(session, plan.chosen.model_id)
@@ -136,7 +169,14 @@ def record_update(
     after = new_report_jobs(
         session, config, run_id=run.id, iteration=plan.t, models=[chosen], episodes=report
     )
-    if plan.next_iteration is None:
+    if plan.next_iteration is None and config.final_retrain.seeds:
+        seeds, steps = config.final_retrain.seeds, config.final_retrain.timesteps
+        new_jobs(
+            session, config, run_id=run.id, kind=JobKind.FINAL, iteration=plan.t + 1,
+            weights=[train_weights(config, plan.by_feature(plan.update.w_next))] * seeds,
+            timesteps=[steps or config.candidate_timesteps] * seeds, parent=None,
+        )  # fmt: skip
+    elif plan.next_iteration is None:
         best = repo.get_model(session, plan.best.model_id)
         rest = slice(config.report_episodes, config.final_report_episodes)
         new_report_jobs(
@@ -148,6 +188,20 @@ def record_update(
             episodes=rest,
             first_slot=after,
         )
+
+
+def record_final(session: Session, run: Run, config: ExperimentConfig, choice: FinalChoice) -> None:
+    """The final retraining's decision: the run's result model and its kind, and the result's
+    report jobs (iteration T + 1): the rest of the final report seeds for the best-so-far model
+    (its iteration's report has the first `report_episodes`), all of them for a new learner."""
+    run.best_model_id, run.result_kind = choice.winner, choice.kind
+    run.final_choice = choice.as_json()
+    first = config.report_episodes if choice.kind == ResultKind.BEST_SO_FAR else 0
+    new_report_jobs(
+        session, config, run_id=run.id, iteration=choice.learner_iteration,
+        models=[repo.get_model(session, choice.winner)],
+        episodes=slice(first, config.final_report_episodes),
+    )  # fmt: skip
 
 
 def _write_metrics(it: Iteration, config: ExperimentConfig, plan: UpdatePlan) -> None:
@@ -165,6 +219,9 @@ def _write_metrics(it: Iteration, config: ExperimentConfig, plan: UpdatePlan) ->
     }
     own = plan.chosen_dominance
     it.gamma, it.gamma_exact, it.gamma_strict = own.gamma, own.exact, own.strict
+    it.confident_gamma = plan.confident_gamma
+    it.selection_episodes = {str(slot): n for slot, n in plan.selection_episodes.items()}
+    it.chosen_episodes = plan.chosen_episodes
     it.gamma_per_feature = plan.by_feature(own.per_feature)
     it.chosen_subdominance = plan.chosen_J
     it.mixture_gamma = update.gamma if config.combine == "mean" else None
@@ -245,8 +302,10 @@ def record_result(
         lifecycle.set_run_state(run, RunState.FAILED, message=message)
         return reported
     lifecycle.set_run_state(run, RunState.DONE)
-    best = next((it for it in run.iterations if it.chosen_model_id == run.best_model_id), None)
-    if best is None or run.best_model_id is None:
+    if run.result_kind is None:
+        run.result_kind = ResultKind.BEST_SO_FAR
+    where = _result_origin(run)
+    if where is None or run.best_model_id is None:
         return reported
     result = held_out_result(
         session,
@@ -254,13 +313,24 @@ def record_result(
         run_id=run.id,
         config=config,
         features=features,
-        iteration=best.index,
-        selection_gamma=best.gamma,
+        iteration=where[0],
+        selection_gamma=where[1],
     )
     if result is None:
         run.message = "no result: the result model or R has no report episode"
+    else:
+        result["kind"] = str(run.result_kind)
     run.result = result
     return reported
+
+
+def _result_origin(run: Run) -> tuple[int, float | None] | None:
+    """The result model's iteration and selection gamma: its iteration's, or, for a learner of
+    the final retraining, T + 1 and the gamma the final decision scored it at."""
+    if run.result_kind == ResultKind.FINAL_RETRAIN and run.final_choice is not None:
+        return run.final_choice["learner_iteration"], run.final_choice["learner_gamma"]
+    best = next((it for it in run.iterations if it.chosen_model_id == run.best_model_id), None)
+    return None if best is None else (best.index, best.gamma)
 
 
 def held_out_result(
@@ -310,41 +380,74 @@ def read_update_inputs(
     features: FeatureStore,
     config: ExperimentConfig,
 ) -> UpdateInputs:
-    """Everything iteration t's update reads, from stored rows (`done`: its done candidates)."""
-    it = repo.get_iteration(session, run_id, t)
+    """Everything iteration t's update reads, from stored rows (`done`: its done candidates):
+    D as it stood before the update (after iteration t - 1), so that a finished iteration can
+    be decided again (tests/orchestrator/test_sequential.py). For t = T + 1, after the last
+    iteration T, what the final retraining's decision reads: `done` are its learners, w and
+    alpha are iteration T's next ones."""
+    it = repo.iteration_row(session, run_id, t)
+    if it is None:
+        last = repo.get_iteration(session, run_id, t - 1)
+        weights, alphas = last.weights_next, last.alphas_next
+        if weights is None or alphas is None:
+            raise repo.StoredStateError(f"run {run_id}: iteration {t - 1} is not updated")
+    else:
+        weights, alphas = it.weights, it.alphas
     names = features.space.features
-    members, reference = map(tuple, repo.pool_and_reference(session, run_id))
+    members, reference = map(tuple, repo.pool_and_reference(session, run_id, after_iteration=t - 1))
     model_ids = [j.model_id for j in done if j.model_id is not None]
     per_model = features.normalised(
         session, [*model_ids, *{m.model_id for m in (*members, *reference)}]
     )
+    # A trained member (a novice, an sb3 demonstrator, a learner that joined D) is read on its
+    # first M selection episodes, however many rounds gave it more; a demonstrator without a
+    # policy has its own episodes, all of them (docs/DESIGN-NOTES.md).
+    policies, first = config.pool.policy_ranks(), config.eval_episodes
+    trained = {m.model_id for m in members + reference if m.member_rank in policies}
+    trained |= {m.model_id for m in members if m.member_rank >= len(config.pool.member_names())}
+    member_features = {m: x[:first] if m in trained else x for m, x in per_model.items()}
+    member_features |= {m: per_model[m] for m in model_ids}
+    reference_episodes = {m.model_id: per_model[m.model_id] for m in reference}
     models = repo.models_by_id(session, model_ids)
     candidates = tuple(
         Candidate(j.slot, j.seed, m, per_model[m], models[m].return_mean or 0.0)
         for j, m in zip(done, model_ids, strict=True)
     )
-    incumbent = None
+    sequential = config.selection_rule().sequential
+    incumbent, incumbent_episodes = None, None
     previous = repo.iteration_row(session, run_id, t - 1) if t > 0 else None
     if previous is not None and previous.best_iteration is not None:
         best = repo.get_iteration(session, run_id, previous.best_iteration)
         # Rows written before schema 0005 compared `subdominance`, then the same value.
         best_J = best.subdominance if best.chosen_subdominance is None else best.chosen_subdominance
-        if best.gamma is None or best_J is None or previous.best_model_id is None:
+        gamma = decision_gamma(best, sequential=sequential)
+        if gamma is None or best_J is None or previous.best_model_id is None:
             raise repo.StoredStateError(f"run {run_id}: best iteration {best.index}")
-        incumbent = BestSoFar(best.index, previous.best_model_id, best.gamma, best_J)
+        incumbent = BestSoFar(best.index, previous.best_model_id, gamma, best_J)
+        incumbent_episodes = features.normalised(session, [incumbent.model_id])[incumbent.model_id]
     recent = tuple(
-        None if (row := repo.iteration_row(session, run_id, i)) is None else row.gamma
+        None if (row := repo.iteration_row(session, run_id, i)) is None
+        else decision_gamma(row, sequential=sequential)
         for i in range(t - config.patience + 1, t)
-    )
+    )  # fmt: skip
     return UpdateInputs(
         t=t,
         features=names,
-        weights=np.array([it.weights[f] for f in names]),
-        alphas=np.array([it.alphas[f] for f in names]),
+        weights=np.array([weights[f] for f in names]),
+        alphas=np.array([alphas[f] for f in names]),
         candidates=candidates,
         members=members,
         reference=reference,
-        member_features=per_model,
+        member_features=member_features,
+        paired=policies,
+        reference_episodes=reference_episodes,
         incumbent=incumbent,
+        incumbent_episodes=incumbent_episodes,
         recent_gammas=recent,
     )
+
+
+def decision_gamma(it: Iteration, *, sequential: bool) -> float | None:
+    """The gamma best-so-far and the stop rule read of an updated iteration: at the selection
+    confidence under sequential selection, on the means otherwise (ALGORITHM.md 7.2)."""
+    return it.confident_gamma if sequential else it.gamma

@@ -2,6 +2,7 @@
 
     candidate i of iteration t:  derive_seed(run_seed, "candidate", t, i)
     novice in pool slot p:       derive_seed(run_seed, "pool", p)
+    final retraining learner i:  derive_seed(run_seed, "final", i)
     selection episode m:         derive_seed(run_seed, "eval", m)
     report episode m:            derive_seed(run_seed, "report", m)
 

@@ -32,6 +32,8 @@ def run_status(session: Session, run_id: int) -> dict[str, Any]:
         "updated_at": run.updated_at.isoformat(),
         "iterations": iterations,
         "result": run.result,
+        "result_kind": run.result_kind,
+        "final_choice": run.final_choice,
         "pool": reference_pool(session, run),
     }
     extra_envs = list(run.config.get("extra_eval_envs", []))
@@ -108,6 +110,9 @@ def iteration_status(it: Iteration) -> dict[str, Any]:
         "gamma_strict": it.gamma_strict,
         "gamma_per_feature": it.gamma_per_feature,
         "mixture_gamma": it.mixture_gamma,
+        # sequential selection (ALGORITHM.md 7.2): what best-so-far and the stop rule read
+        "confident_gamma": it.confident_gamma,
+        "selection_episodes": it.selection_episodes,
         "subdominance": it.subdominance,
         "chosen_subdominance": it.chosen_subdominance,
         # held-out (ALGORITHM.md section 7.1): never read by any decision
@@ -360,8 +365,11 @@ def result_text(result: dict[str, Any]) -> str:
     """One line for people: the run's result on its final held-out report episodes."""
     low, high = result["report_return_ci95"]
     fall_low, fall_high = result["report_fall_rate_ci95"]
+    kind = {"final_retrain": "final retraining, ", "best_so_far": "best so far, "}.get(
+        result.get("kind", ""), ""
+    )
     return (
-        f"result: model {result['model']} (iteration {result['iteration']}) on "
+        f"result: model {result['model']} ({kind}iteration {result['iteration']}) on "
         f"{result['report_episodes']} held-out episodes: gamma {result['report_gamma']:.3f} "
         f"(exact {result['report_gamma_exact']:.3f}, strict {result['report_gamma_strict']:.3f}; "
         f"selection {result['selection_gamma']:.3f}), return {result['report_return_mean']:.1f} "

@@ -107,8 +107,12 @@ RESULT_FIGURES = (
 
 
 def result_metrics(result: Mapping[str, Any]) -> dict[str, float]:
-    """The run's result on its final held-out report episodes."""
-    return {f"result/{name}": float(result[name]) for name in RESULT_FIGURES}
+    """The run's result on its final held-out report episodes, and which kind of model it is:
+    `result/from_final_retrain` is 1 for a learner of the final retraining, 0 for the
+    best-so-far learner (ALGORITHM.md 7.2; results stored before it have no kind: 0)."""
+    metrics = {f"result/{name}": float(result[name]) for name in RESULT_FIGURES}
+    metrics["result/from_final_retrain"] = float(result.get("kind") == "final_retrain")
+    return metrics
 
 
 # The trackers -------------------------------------------------------------------------------

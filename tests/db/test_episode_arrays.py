@@ -14,7 +14,7 @@ from sqlalchemy import JSON, column, insert, select, table, text
 from db.engine import make_engine, session_scope
 from db.models import EpisodeArrays
 from db.repository import add_episodes, add_model_episodes, episodes_of
-from db.schema import check_schema, upgrade
+from db.schema import check_schema, head_revision, upgrade
 from db.states import EpisodePurpose
 from minsub_core import episode_features
 from orchestrator.features import FeatureSpace, FeatureStore
@@ -169,7 +169,7 @@ def test_a_database_at_0006_with_episodes_upgrades_and_reads_as_before(url: str)
     with engine.begin() as conn:  # as 0006 wrote them: one row per episode, nothing else
         conn.execute(insert(episodes), EPISODES)
     upgrade(engine)
-    assert check_schema(engine) == "0007"
+    assert check_schema(engine) == head_revision()
     with session_scope(engine) as session:
         keys = session.execute(
             select(EpisodeArrays.model_id, EpisodeArrays.env_id, EpisodeArrays.purpose)

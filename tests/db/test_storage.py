@@ -55,8 +55,15 @@ def test_a_database_of_the_first_schema_upgrades_and_keeps_its_rows(url: str) ->
     engine = make_engine(url)
     upgrade(engine, revision="0001")
     assert check_schema(engine) == "0001"
-    run_id = _run(url)
     with engine.begin() as conn:  # the ORM knows only the head schema: write as 0001 did
+        conn.execute(
+            text(
+                "INSERT INTO runs (state, config, seed, env_id, features, versions, created_at,"
+                " updated_at) VALUES ('created', '{}', 0, 'x', '[\"a\"]', '{}', :now, :now)"
+            ),
+            {"now": utcnow()},
+        )
+        run_id = conn.execute(text("SELECT MAX(id) FROM runs")).scalar_one()
         conn.execute(
             text(
                 "INSERT INTO jobs (run_id, kind, iteration, slot, seed, spec, state, attempts,"

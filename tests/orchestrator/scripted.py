@@ -11,8 +11,10 @@ A training job's model is a unique fake (`fake_model`): an artifact in the proje
 only tensor is the job's id, so that the coordinator checks its hash as any artifact's before it
 hands it on, and never needs to load it. A parent handed to `submit` is such a fake, so a test
 can see which model a job warm-starts from (`Submission.parent_key`). An evaluation-only job (a
-held-out report, `spec.train is None`) gets `report(...)`'s costs when a `report` script is given,
-else the costs of the model it evaluates, repeated over its seeds.
+held-out report or a selection round, `spec.train is None`) gets `report(...)`'s costs when a
+`report` script is given; else, when an `evaluations` script is, the costs that script gives on
+its seeds for the training job that made the model it evaluates (its kind, iteration and slot);
+else the costs of that model, repeated over its seeds.
 """
 
 from __future__ import annotations
@@ -114,11 +116,13 @@ class ScriptedDispatcher:
         script: Script,
         *,
         report: Script | None = None,
+        evaluations: Script | None = None,
         workers: int = 4,
     ) -> None:
         self.engine = engine
         self.script = script
         self.report = report
+        self.evaluations = evaluations
         self.workers = workers
         self.submissions: list[Submission] = []
         self._queue: list[Submission] = []
@@ -194,6 +198,12 @@ class ScriptedDispatcher:
             with session_scope(self.engine) as session:
                 model = session.get(Model, entry.spec.parent_model_id)
                 source = None if model is None else model.job_id
+        if source is not None and self.evaluations is not None:
+            with session_scope(self.engine) as session:
+                made = session.get(Job, source)
+                assert made is not None
+                what = (str(made.kind), made.iteration, made.slot)
+            return self.evaluations(*what, seeds)
         if source is None or source not in self._costs:
             raise KeyError(f"job {entry.key}: no scripted costs of the model it evaluates")
         own = self._costs[source]
