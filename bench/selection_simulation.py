@@ -4,8 +4,10 @@ spends, against a fixed M (docs/DESIGN-NOTES.md, "Deciding on enough evidence").
 Candidates with known means and noise, drawn like the campaign's BipedalWalker candidates
 (results/results.db, selection and report episodes of candidate models): an episode that does
 not fall returns N(mu_i, 12) (mu_i ~ N(290, 8)), one that falls N(30, 77), and candidate i
-falls with probability p_i ~ U(0, p_max). p_max = 0.5 and 0.7 give a spread of true means across
-candidates of about 38 and 52 points: the campaign's 33 to 56 within an iteration. The decision
+falls with probability p_i ~ U(0, p_max). p_max = 0.5 and 0.7 give a standard deviation of true
+means across candidates of about 38 and 53 points: the campaign's 33 to 56 within an iteration
+(the measured within-model spread is bimodal: 1 to 3 points for a walker that never falls, 110
+to 150 for one that sometimes does, which the mixture reproduces). The decision
 statistic is the mean cost -return / 100 (a linear J); seeds are paired, the noise independent
 (the measured correlation of two candidates' returns on the same seeds is 0.02 to 0.10).
 

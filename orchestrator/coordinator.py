@@ -390,8 +390,7 @@ def next_stage(session: Session, run_id: int, config: ExperimentConfig) -> tuple
         return Stage(StageKind.POOL, -1, open_jobs(JobKind.POOL, -1), ()), "pool initialisation"
     if current is not None and current.state == IterationState.TRAINING:
         t = current.index
-        jobs = open_jobs(JobKind.CANDIDATE, t) + open_jobs(JobKind.SELECTION, -1)  # R's first
-        jobs += open_jobs(JobKind.SELECTION, t)
+        jobs = open_jobs(JobKind.CANDIDATE, t) + open_jobs(JobKind.SELECTION, t)
         return Stage(StageKind.ITERATION, t, jobs, reports), f"iteration {t}"
     if current is not None and config.final_retrain.seeds and not run.result_kind:
         after = current.index + 1
@@ -413,9 +412,8 @@ def _gathered(
     run_id, config = coordinator.run_id, coordinator.config
     jobs = repo.jobs_of(session, run_id, kind=kind, iteration=t)
     rounds = repo.jobs_of(session, run_id, kind=JobKind.SELECTION, iteration=t)
-    rounds_of_r = repo.jobs_of(session, run_id, kind=JobKind.SELECTION, iteration=-1)
     done = [j for j in jobs if j.state == JobState.DONE and j.model_id is not None]
-    if message := _cannot_decide(t, len(jobs), len(done), rounds + rounds_of_r, config):
+    if message := _cannot_decide(t, len(jobs), len(done), rounds, config):
         raise _Undecidable(message)
     inputs = read_update_inputs(session, run_id, t, done, coordinator.features, config)
     evidence = gather_evidence(inputs, config, coordinator.params)

@@ -218,11 +218,6 @@ class UpdateInputs:
     member_features: Mapping[int, FloatArray]
     """per model of D and R, its normalised selection episode features (a trained member's
     first M, `(M, K)`; a demonstrator without a policy: all of its own)"""
-    paired: frozenset[int]
-    """the member ranks of R whose episodes are on the run's selection seeds (policies)"""
-    reference_episodes: Mapping[int, FloatArray]
-    """per model of R, all its normalised selection episodes `(n, K)` by seed index (more than
-    M under sequential selection: what margins are tested on)"""
     incumbent: BestSoFar | None
     """best-so-far after iteration t - 1 (None at t = 0)"""
     incumbent_episodes: FloatArray | None
@@ -352,19 +347,16 @@ def _gamma_settled(
 
 
 def reference_rows(inputs: UpdateInputs, *, mode: str) -> list[Reference]:
-    """R's demonstration rows for `confident_dominance`: a member's episodes (`models`), paired
-    when it is a policy, or each of its first M episodes as a row known exactly
-    (`trajectories`, as R's matrix has them)."""
+    """R's demonstration rows for `confident_dominance`, as R's matrix has them: a member's
+    episodes, whose mean is its row (`models`), or each of its episodes as a row known exactly
+    (`trajectories`)."""
     rows: list[Reference] = []
     for member in sorted(inputs.reference, key=lambda m: m.member_rank):
+        episodes = inputs.member_features[member.model_id]
         if mode == "models":
-            episodes = inputs.reference_episodes[member.model_id]
+            rows.append(Reference(episodes))
         else:
-            episodes = inputs.member_features[member.model_id]
-        if mode == "models":
-            rows.append(Reference(episodes, paired=member.member_rank in inputs.paired))
-        else:
-            rows.extend(Reference(row[None, :], paired=False) for row in episodes)
+            rows.extend(Reference(row[None, :]) for row in episodes)
     return rows
 
 

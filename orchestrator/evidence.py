@@ -4,7 +4,8 @@ A decision compares models on paired selection episodes: row m of every model's 
 array is its episode on selection seed index m. `contest` replays the rounds a `SelectionRule`
 prescribes on what is stored and says either which model leads once the contest is decided, or
 how many episodes the models still in contention need before the next look; `confident_dominance`
-is gamma counted only where every margin holds at the rule's confidence. Neither reads the
+is gamma counted only where every margin holds at the rule's confidence, against R's rows as
+gamma has them (so it is never above gamma). Neither reads the
 order in which episodes were stored, nor anything but their values: a run resumed in the middle
 of a round replays the same contest. docs/DESIGN-NOTES.md ("Deciding on enough evidence") gives
 the statistics and what the simulation measured of them.
@@ -175,40 +176,32 @@ class Reference:
     """One demonstration row of R for `confident_dominance`."""
 
     episodes: FloatArray
-    """`(m, K)`: a model's selection episodes (`models` mode), or one episode `(1, K)`
-    (`trajectories` mode: the row is that episode, known exactly)"""
-    paired: bool
-    """its rows are on the run's selection seeds by seed index (a novice or `sb3`
-    demonstrator in `models` mode), so the margins are tested on paired differences"""
+    """`(m, K)`: the episodes whose mean is the row (`models` mode: a member's, as R's matrix
+    has them), or one episode `(1, K)` (`trajectories` mode: the row is that episode, known
+    exactly)"""
 
 
 def margin_lower_bounds(
     learner: FloatArray, reference: Reference, *, tol: float, error: float
 ) -> FloatArray:
     """One-sided lower confidence bounds `(K,)`, each at level 1 - `error`, of the margins
-    `mean(r_k) - mean(f*_k) + tol` of section 7: paired on the shared seed indices when the row
-    is paired, otherwise from both sides' variances (Welch), with the smaller side's n - 1
-    degrees of freedom. With fewer than two episodes a margin with any spread is unbounded
-    below."""
+    `mean(r_k) - mean(f*_k) + tol` of section 7 (the row's mean and the learner's, whatever
+    their counts: the point estimate is the margin gamma reads), from both sides' variances
+    (Welch's standard error) with the smaller side's n - 1 degrees of freedom (a side of one
+    episode adds no variance and no degrees of freedom). With none, a margin with any spread is
+    unbounded below; a margin without spread holds on its value."""
     rows = reference.episodes
-    if reference.paired:
-        n = min(len(learner), len(rows))
-        difference = rows[:n] - learner[:n]
-        centre = difference.mean(axis=0) + tol
-        df = n - 1
-        spread = difference.std(axis=0, ddof=1) / np.sqrt(n) if df else np.full(len(centre), np.inf)
-    else:
-        centre = rows.mean(axis=0) - learner.mean(axis=0) + tol
-        variance = np.zeros(len(centre))
-        for side in (rows, learner):
-            if len(side) > 1:
-                variance = variance + side.var(axis=0, ddof=1) / len(side)
-        spread = np.sqrt(variance)
-        sizes = [len(side) for side in (rows, learner) if len(side) > 1]
-        df = min(sizes) - 1 if sizes else 0
-    if df < 1:
-        return np.where(spread == 0, centre, -np.inf)
-    bound = centre - _t_quantile(1.0 - error, df) * np.nan_to_num(spread, posinf=np.inf)
+    centre = rows.mean(axis=0) - learner.mean(axis=0) + tol
+    variance = np.zeros(len(centre))
+    sizes = []
+    for side in (rows, learner):
+        if len(side) > 1:
+            variance = variance + side.var(axis=0, ddof=1) / len(side)
+            sizes.append(len(side))
+    spread = np.sqrt(variance)
+    if not sizes:
+        return centre
+    bound = centre - _t_quantile(1.0 - error, min(sizes) - 1) * spread
     return np.where(spread == 0, centre, bound)
 
 

@@ -122,14 +122,6 @@ def record_pool(
         models=evaluable,
         episodes=slice(0, config.final_report_episodes),
     )
-    # Sequential selection tests margins against R on paired seeds: R's policies get every
-    # selection seed once, before iteration 0 is decided (ALGORITHM.md 7.2).
-    rule = config.selection_rule()
-    if rule.sequential:
-        record_selection_round(
-            session, config, run.id, -1, first_slot=0,
-            needed={m.id: (rule.first, rule.max_episodes) for m in evaluable},
-        )  # fmt: skip
     lifecycle.set_run_state(run, RunState.RUNNING)
 
 
@@ -407,7 +399,6 @@ def read_update_inputs(
     trained |= {m.model_id for m in members if m.member_rank >= len(config.pool.member_names())}
     member_features = {m: x[:first] if m in trained else x for m, x in per_model.items()}
     member_features |= {m: per_model[m] for m in model_ids}
-    reference_episodes = {m.model_id: per_model[m.model_id] for m in reference}
     models = repo.models_by_id(session, model_ids)
     candidates = tuple(
         Candidate(j.slot, j.seed, m, per_model[m], models[m].return_mean or 0.0)
@@ -439,8 +430,6 @@ def read_update_inputs(
         members=members,
         reference=reference,
         member_features=member_features,
-        paired=policies,
-        reference_episodes=reference_episodes,
         incumbent=incumbent,
         incumbent_episodes=incumbent_episodes,
         recent_gammas=recent,

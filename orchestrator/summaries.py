@@ -113,6 +113,7 @@ def iteration_status(it: Iteration) -> dict[str, Any]:
         # sequential selection (ALGORITHM.md 7.2): what best-so-far and the stop rule read
         "confident_gamma": it.confident_gamma,
         "selection_episodes": it.selection_episodes,
+        "chosen_episodes": it.chosen_episodes,
         "subdominance": it.subdominance,
         "chosen_subdominance": it.chosen_subdominance,
         # held-out (ALGORITHM.md section 7.1): never read by any decision

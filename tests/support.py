@@ -41,6 +41,9 @@ TINY = {
     "final_report_episodes": 4,
     "pool": {"timesteps": 512, "novices": SMOKE_NOVICES},
     "hyperparams": {"n_steps": 128, "batch_size": 64, "n_epochs": 2},
+    # The fixed rule (ALGORITHM.md 7.1) unless a test asks for sequential selection: a test's
+    # decisions rest on the episodes it scripts.
+    "selection": {"max_episodes": None},
 }
 
 

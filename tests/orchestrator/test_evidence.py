@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from minsub_core import dominance
 from orchestrator.evidence import (
     Reference,
     SelectionRule,
@@ -105,32 +106,44 @@ def test_the_jackknife_error_of_a_linear_statistic_is_the_paired_t_error() -> No
 
 def test_gamma_counts_a_row_only_where_every_margin_holds_at_the_confidence() -> None:
     rng = np.random.default_rng(4)
-    learner = rng.normal(0.0, 1.0, size=(10, 2))
-    clear = Reference(learner + 3.0, paired=True)  # beaten by 3 on every seed, every feature
+    learner = rng.normal(0.0, 0.1, size=(10, 2))
+    clear = Reference(rng.normal(3.0, 0.1, size=(10, 2)))  # beaten by 3 on every feature
     wobble = np.tile([[0.0, 1.0], [0.0, -1.0]], (5, 1))  # mean 0, spread 1 on the second
-    close = Reference(learner + np.array([3.0, 0.05]) + wobble, paired=True)
+    close = Reference(np.array([3.0, 0.5]) + wobble)
     assert confident_dominance(learner, [clear], tol=0.0, confidence=0.9) == 1.0
     # close's second margin is positive on the means, not at 90 %.
-    assert (close.episodes - learner)[:, 1].mean() > 0
+    assert close.episodes[:, 1].mean() - learner[:, 1].mean() > 0
     assert confident_dominance(learner, [clear, close], tol=0.0, confidence=0.9) == 0.5
+
+
+def test_it_is_never_above_gamma_on_the_means() -> None:
+    """The point estimate of each margin is the margin gamma reads: a bound below it cannot
+    count a row that gamma does not."""
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        learner = rng.normal(0.0, 1.0, size=(int(rng.integers(2, 30)), 3))
+        rows = [Reference(rng.normal(0.3, 1.0, size=(5, 3))) for _ in range(4)]
+        means = np.stack([r.episodes.mean(axis=0) for r in rows])
+        gamma = dominance(learner.mean(axis=0), means, tol=0.01)
+        assert confident_dominance(learner, rows, tol=0.01, confidence=0.5) <= gamma
 
 
 def test_a_margin_without_spread_holds_on_its_value_and_one_episode_proves_nothing() -> None:
     learner = np.zeros((5, 2))
-    assert confident_dominance(learner, [Reference(np.zeros((5, 2)), paired=True)], tol=0.01,
-                               confidence=0.99) == 1.0  # fmt: skip
-    noisy = Reference(np.array([[1.0, 1.0]]), paired=False)
+    exact = Reference(np.zeros((5, 2)))
+    assert confident_dominance(learner, [exact], tol=0.01, confidence=0.99) == 1.0
+    row = Reference(np.array([[1.0, 1.0]]))  # one episode: a row known exactly
     single = np.array([[0.0, 0.0]])
-    assert confident_dominance(single, [noisy], tol=0.0, confidence=0.9) == 1.0  # no spread
+    assert confident_dominance(single, [row], tol=0.0, confidence=0.9) == 1.0  # no spread
     spread = np.array([[0.0, 0.0], [0.5, 0.5]])
-    assert confident_dominance(spread, [noisy], tol=0.0, confidence=0.9) == 0.0  # t(1) is wide
-    assert confident_dominance(spread, [noisy], tol=0.0, confidence=0.5) == 1.0
+    assert confident_dominance(spread, [row], tol=0.0, confidence=0.9) == 0.0  # t(1) is wide
+    assert confident_dominance(spread, [row], tol=0.0, confidence=0.5) == 1.0
 
 
-def test_unpaired_rows_use_both_sides_spread() -> None:
+def test_both_sides_spread_counts() -> None:
     rng = np.random.default_rng(5)
     learner = rng.normal(0.0, 0.1, size=(20, 1))
-    own = Reference(rng.normal(0.5, 0.1, size=(20, 1)), paired=False)
-    wide = Reference(rng.normal(0.5, 3.0, size=(20, 1)), paired=False)
-    assert confident_dominance(learner, [own], tol=0.0, confidence=0.95) == 1.0
+    narrow = Reference(rng.normal(0.5, 0.1, size=(20, 1)))
+    wide = Reference(rng.normal(0.5, 3.0, size=(20, 1)))
+    assert confident_dominance(learner, [narrow], tol=0.0, confidence=0.95) == 1.0
     assert confident_dominance(learner, [wide], tol=0.0, confidence=0.95) == 0.0

@@ -24,6 +24,7 @@ from orchestrator.evidence import Reference, confident_dominance
 from orchestrator.features import FeatureStore
 from orchestrator.recording import read_update_inputs
 from orchestrator.seeding import eval_seeds
+from results.stop_rule import campaign_stops
 from tests.orchestrator.scripted import Costs, Script, ScriptedDispatcher
 from tests.support import final_state, tiny_config
 
@@ -160,7 +161,7 @@ def test_a_gamma_of_one_on_the_means_gets_rounds_until_its_margins_hold(tmp_path
     it gets rounds until every margin holds at 90 %; iteration 1's two alike candidates run to
     the cap, and the incumbent (iteration 0's) is topped up to as many episodes to be compared
     with them on the same seeds."""
-    costs = scripted({0: CLEAR, 1: CANDIDATES}, {0: {0: 0.15, 1: 0.01, 2: 0.01}, 1: NOISE})
+    costs = scripted({0: CLEAR, 1: CANDIDATES}, {0: {0: 0.08, 1: 0.01, 2: 0.01}, 1: NOISE})
     url, run_id = _run(tmp_path, "stop", costs, selection=SEQUENTIAL)
     first, second = _iterations(url, run_id)
     assert first.selection_episodes == {"0": M, "1": M, "2": M}
@@ -179,7 +180,7 @@ def test_a_gamma_of_one_on_the_means_gets_rounds_until_its_margins_hold(tmp_path
         ]
     seeds = eval_seeds(0, CAP)
     own = np.array([list(c.values()) for c in costs("candidate", 0, 0, seeds)]) / scales
-    rows = [Reference(np.tile(np.asarray(p) / scales, (CAP, 1)), paired=True) for p in POOL]
+    rows = [Reference(np.tile(np.asarray(p) / scales, (M, 1))) for p in POOL]
     before, at = (
         confident_dominance(own[:n], rows, tol=0.01, confidence=0.9)
         for n in (judged - ROUND, judged)
@@ -306,3 +307,29 @@ def test_the_final_retraining_result_is_the_better_of_its_learner_and_best_so_fa
     assert seeds == (4 if final_wins else 4 - 2)
     assert all(j.spec["parent_model_id"] == winner for j in result_reports)
     assert run.result["report_episodes"] == 4
+
+
+def test_no_early_stop_of_the_committed_campaign_holds_at_the_confidence(tmp_path: Path) -> None:
+    """docs/DESIGN-NOTES.md: six runs of results/results.db stopped early on gamma 1 for
+    `patience` iterations; counted at 0.9 or 0.95 on the same stored episodes, none would."""
+    copy = tmp_path / "results.db"
+    shutil.copy(ROOT / "results" / "results.db", copy)
+    with session_scope(make_engine(f"sqlite:///{copy}")) as s:
+        stops = campaign_stops(s, (0.9, 0.95))
+    early = {
+        r.name: r.stop(r.gammas)
+        for r in stops
+        if (t := r.stop(r.gammas)) is not None and t < r.iterations - 1
+    }
+    assert early == {
+        "minsub/seed=4": 3,
+        "frozen/seed=1": 1,
+        "frozen/seed=2": 3,
+        "experts/seed=1": 1,
+        "minsub-s4/seed=1": 1,
+        "minsub-s4/seed=2": 2,
+    }
+    for run in stops:
+        assert all(run.stop(g) is None for g in run.confident.values()), run.name
+        for level in (0.9, 0.95):
+            assert all(c <= g for c, g in zip(run.confident[level], run.gammas, strict=True))
