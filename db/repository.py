@@ -140,6 +140,17 @@ def reused_job_count(session: Session, run_id: int) -> int:
     return int(session.scalar(query) or 0)
 
 
+def trained_steps(session: Session, run_id: int) -> int:
+    """The env steps of the models the run's training jobs made (novices, candidates, the final
+    retraining; a reused training counts its model's steps, as the run's budget does)."""
+    query = (
+        select(func.coalesce(func.sum(Model.timesteps), 0))
+        .join(Job, Job.model_id == Model.id)
+        .where(Job.run_id == run_id, Model.run_id == run_id, Model.job_id == Job.id)
+    )
+    return int(session.scalar(query) or 0)
+
+
 def jobs_by_id(session: Session, job_ids: Collection[int]) -> list[Job]:
     """The jobs `job_ids`, in one query; each must exist."""
     jobs = list(session.scalars(select(Job).where(Job.id.in_(list(job_ids)))))

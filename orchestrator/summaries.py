@@ -27,6 +27,7 @@ def run_status(session: Session, run_id: int) -> dict[str, Any]:
         "best_model": run.best_model_id,
         "jobs": repo.job_state_counts(session, run_id),
         "reused_jobs": repo.reused_job_count(session, run_id),
+        "env_steps": repo.trained_steps(session, run_id),
         "versions": run.versions,
         "created_at": run.created_at.isoformat(),
         "updated_at": run.updated_at.isoformat(),

@@ -16,12 +16,19 @@ from tests.support import drive_inline
 
 @pytest.mark.slow
 def test_the_smoke_preset_reaches_gamma_above_zero(db_url: str, tmp_path: Path) -> None:
+    """On the held-out episodes (what to report): iteration 0's learner and the result. The
+    preset decides sequentially (ALGORITHM.md 7.2): its selection episodes per candidate are
+    more than the 5 of `eval_episodes` where a choice is close."""
     config = build_config(preset="smoke")
     assert (config.report_episodes, config.final_report_episodes) == (3, 20)
+    assert config.selection_rule().sequential
     run_id, state = drive_inline(db_url, config, tmp_path / "runs")
     assert state == "done"
     with session_scope(make_engine(db_url)) as session:
         status = run_status(session, run_id)
-    gammas = [it["gamma"] for it in status["iterations"]]
-    assert len(gammas) == config.iterations and gammas[0] > 0, gammas
-    assert status["result"]["report_gamma"] > 0  # on the held-out episodes too
+    iterations = status["iterations"]
+    assert len(iterations) == config.iterations
+    assert iterations[0]["report_gamma"] > 0, [it["report_gamma"] for it in iterations]
+    assert status["result"]["report_gamma"] > 0
+    spent = [n for it in iterations for n in it["selection_episodes"].values()]
+    assert min(spent) >= 5 and max(spent) > 5 and max(spent) <= 20, spent

@@ -24,6 +24,7 @@ from orchestrator.evidence import Reference, confident_dominance
 from orchestrator.features import FeatureStore
 from orchestrator.recording import read_update_inputs
 from orchestrator.seeding import eval_seeds
+from orchestrator.summaries import run_status
 from results.stop_rule import campaign_stops
 from tests.orchestrator.scripted import Costs, Script, ScriptedDispatcher
 from tests.support import final_state, tiny_config
@@ -283,10 +284,12 @@ def test_the_final_retraining_result_is_the_better_of_its_learner_and_best_so_fa
             text("SELECT result_kind, result_model_id FROM run_results WHERE run_id = :r"),
             {"r": run_id},
         ).one()
-        steps = sum(
-            m.timesteps for m in s.scalars(select(Model).where(Model.run_id == run_id))
-            if m.origin == "final_retrain"
-        )  # fmt: skip
+        trained = list(s.scalars(select(Model).where(Model.run_id == run_id)))
+        steps = sum(m.timesteps for m in trained if m.origin == "final_retrain")
+        status = run_status(s, run_id)
+    # The run's steps: its novices', its candidates' and its final learners'.
+    assert status["env_steps"] == sum(m.timesteps for m in trained) > steps
+    assert status["result"]["kind"] == status["result_kind"]
     assert [(j.iteration, j.slot, j.state) for j in learners] == [
         (2, 0, JobState.DONE),
         (2, 1, JobState.DONE),
