@@ -110,3 +110,48 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
     resumed = minsub(["resume", "1", *common])
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert final_state(url, 1) == reference
+
+
+SEQUENTIAL = {"round_episodes": 3, "max_episodes": 9, "confidence": 0.9}
+
+
+def _selection(url: str) -> list[Any]:
+    """What each iteration's sequential selection spent, and its selection jobs by what they are."""
+    from db.models import Iteration
+
+    with session_scope(make_engine(url)) as s:
+        spent = [
+            (it.index, it.selection_episodes, it.chosen_episodes, it.confident_gamma)
+            for it in s.scalars(select(Iteration).order_by(Iteration.index))
+        ]
+        rounds = sorted(
+            (j.iteration, j.slot, tuple(j.spec["eval_seeds"]))
+            for j in s.scalars(select(Job).where(Job.kind == "selection"))
+        )
+    return [spent, rounds]
+
+
+def test_a_coordinator_killed_inside_a_selection_round_resumes_to_the_same_decisions(
+    ray_cluster: str, tmp_path: Path
+) -> None:
+    """ALGORITHM.md 7.2: kill -9 right after the first selection round job is stored; the
+    resumed run makes the same decisions as an uninterrupted one, rounds included."""
+    config = tmp_path / "sequential.toml"
+    tiny = tiny_config(iterations=1, candidates=3, selection=SEQUENTIAL)
+    config.write_text(config_to_toml(tiny, preset="smoke"))
+    runs = {}
+    for name, env in (("whole", {}), ("killed", {"MINSUB_FAILPOINT": "selection_job_stored:1"})):
+        url = f"sqlite:///{tmp_path / f'{name}.db'}"
+        common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / name)]
+        first = minsub(["launch", "--config", str(config), *common], env=env)
+        runs[name] = (url, common, first)
+    whole_url, _, whole = runs["whole"]
+    assert whole.returncode == 0, whole.stdout + whole.stderr
+    assert _selection(whole_url)[1], "scenario: the uninterrupted run has selection rounds"
+    url, common, killed = runs["killed"]
+    assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
+    assert integrity(url) == "ok"
+    resumed = minsub(["resume", "1", *common])
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert final_state(url, 1) == final_state(whole_url, 1)
+    assert _selection(url) == _selection(whole_url)
