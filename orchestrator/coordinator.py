@@ -413,7 +413,9 @@ def _gathered(
     jobs = repo.jobs_of(session, run_id, kind=kind, iteration=t)
     rounds = repo.jobs_of(session, run_id, kind=JobKind.SELECTION, iteration=t)
     done = [j for j in jobs if j.state == JobState.DONE and j.model_id is not None]
-    if message := _cannot_decide(t, len(jobs), len(done), rounds, config):
+    # An iteration needs min_candidates of its candidates; the final retraining one learner.
+    least = (config.min_candidates, "min_candidates=") if kind == JobKind.CANDIDATE else (1, "")
+    if message := _cannot_decide(t, len(jobs), len(done), rounds, least):
         raise _Undecidable(message)
     inputs = read_update_inputs(session, run_id, t, done, coordinator.features, config)
     evidence = gather_evidence(inputs, config, coordinator.params)
@@ -425,14 +427,14 @@ def _gathered(
 
 
 def _cannot_decide(
-    t: int, candidates: int, done: int, rounds: Sequence[Job], config: ExperimentConfig
+    t: int, candidates: int, done: int, rounds: Sequence[Job], least: tuple[int, str]
 ) -> str | None:
-    """Why iteration t's update cannot be decided on what its jobs stored, if it cannot."""
-    if done < config.min_candidates:
-        return (
-            f"iteration {t}: {done} of {candidates} candidates done, fewer than "
-            f"min_candidates={config.min_candidates}"
-        )
+    """Why iteration t's update cannot be decided on what its jobs stored (at least `least`,
+    a count and what sets it, of its `candidates` done; every selection round done), if it
+    cannot."""
+    count, setting = least
+    if done < count:
+        return f"iteration {t}: {done} of {candidates} candidates done, fewer than {setting}{count}"
     if failed := [j for j in rounds if j.state != JobState.DONE]:
         return f"iteration {t}: {len(failed)} selection round job(s) failed"
     return None
