@@ -167,16 +167,17 @@ class MinSubConfig(_Strict):
 
 class SelectionConfig(_Strict):
     """How many selection episodes a decision may spend (ALGORITHM.md section 7.2). The default,
-    `max_episodes` unset, is the fixed rule: every decision on the `eval_episodes` of each model's
-    training job, on the means."""
+    `max_episodes` equal to `eval_episodes`, is the fixed rule: every decision on the
+    `eval_episodes` of each model's training job, on the means."""
 
     round_episodes: int = Field(default=5, ge=1)
     """Selection episodes added per round to each model still in contention."""
     max_episodes: int | None = Field(default=None, ge=1)
-    """The most selection episodes a model gets (at least `eval_episodes`); default
-    `eval_episodes`, the fixed rule. Above it, decisions are sequential: the learner choice runs
-    rounds with successive elimination, and best-so-far and the stop rule count gamma only where
-    every margin holds at `confidence`."""
+    """The most selection episodes a model gets (at least `eval_episodes`); unset, it is set to
+    `eval_episodes` (the fixed rule) when the config is validated, so that a stored or shown
+    config names it. Above it, decisions are sequential: the learner choice runs rounds with
+    successive elimination, and best-so-far and the stop rule count gamma only where every
+    margin holds at `confidence`."""
     confidence: float = Field(default=0.9, gt=0, lt=1)
     """The probability the sequential rule is built to keep the truly best candidate with, and
     that every margin of a gamma of 1 holds at (docs/DESIGN-NOTES.md measures it)."""
@@ -272,6 +273,23 @@ class ExperimentConfig(_Strict):
     )
     """The initial pool."""
 
+    @model_validator(mode="before")
+    @classmethod
+    def _fixed_rule_unless_set(cls, data: Any) -> Any:
+        """`selection.max_episodes` unset is `eval_episodes`, written out: TOML has no null, so a
+        config shown with it unset would read back with its preset's value."""
+        if not isinstance(data, dict):
+            return data
+        selection = data.get("selection")
+        if isinstance(selection, SelectionConfig):
+            selection = selection.model_dump()
+        selection = dict(selection or {})
+        if selection.get("max_episodes") is None:
+            default = cls.model_fields["eval_episodes"].default
+            selection["max_episodes"] = data.get("eval_episodes", default)
+            return {**data, "selection": selection}
+        return data
+
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentConfig:
         if self.min_candidates > self.candidates:
@@ -288,7 +306,8 @@ class ExperimentConfig(_Strict):
         if cap is not None and cap < self.eval_episodes:
             raise ValueError(
                 f"selection.max_episodes ({cap}) is below eval_episodes ({self.eval_episodes}): "
-                "every model has its training job's eval_episodes"
+                "every model has its training job's eval_episodes; raise selection.max_episodes "
+                "too (equal to eval_episodes: the fixed rule)"
             )
         if cap is not None and cap > self.eval_episodes and self.eval_episodes < 2:
             raise ValueError("sequential selection needs eval_episodes >= 2 (a spread to test)")
