@@ -20,6 +20,22 @@ def test_every_preset_validates_and_round_trips_through_toml(preset: str, tmp_pa
     assert build_config(preset=preset, file=path) == config
 
 
+@pytest.mark.parametrize(
+    "selection",
+    [{"max_episodes": None}, {"max_episodes": 5}, {"max_episodes": 30, "round_episodes": 10}],
+)
+def test_a_selection_rule_round_trips_through_toml_over_a_sequential_preset(
+    selection: dict[str, object], tmp_path: Path
+) -> None:
+    """The smoke preset decides sequentially (up to 20); unset, `max_episodes` is the fixed rule,
+    and a shown config says so in a way that reads back (TOML has no null)."""
+    config = build_config(preset="smoke", overrides={"selection": selection})
+    assert config.selection_rule().sequential == (selection["max_episodes"] == 30)
+    path = tmp_path / "c.toml"
+    path.write_text(config_to_toml(config, preset="smoke"))
+    assert build_config(file=path) == config
+
+
 @pytest.mark.parametrize("preset", PRESETS)
 def test_every_presets_hyperparameters_suit_its_learner(preset: str) -> None:
     """`load_config` checks the hyperparameters only once the config changes the learner from
@@ -85,6 +101,9 @@ def test_the_file_overrides_the_preset_and_flags_override_the_file(tmp_path: Pat
         ({"pool": {"novices": []}}, "pool.novices"),
         ({"extra_eval_envs": ["Nope-v1"]}, "Nope-v1"),
         ({"demonstrations": "videos"}, "demonstrations"),
+        ({"selection": {"max_episodes": 4}}, "selection.max_episodes (4) is below eval_episodes"),
+        ({"eval_episodes": 1}, "sequential selection needs eval_episodes >= 2"),
+        ({"selection": {"confidence": 1.0}}, "selection.confidence"),
     ],
 )
 def test_refusals_name_the_field(overrides: dict[str, object], message: str) -> None:
