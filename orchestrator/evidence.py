@@ -141,10 +141,10 @@ def contest(
             return Contest(leader, tuple(contenders), looks[look - 1], n, left_at)
         means = np.stack([episodes[i][:n].mean(axis=0) for i in contenders])
         leader = contenders[choose(means, contenders)]
-        if n == looks[-1] or n < 2:
-            if n == looks[-1]:
-                return Contest(leader, tuple(contenders), n, None, left_at)
-            continue
+        if n == looks[-1]:
+            return Contest(leader, tuple(contenders), n, None, left_at)
+        if n < 2:
+            continue  # one episode has no spread to test
         quantile = _t_quantile(1.0 - error, n - 1)
         best = statistic(episodes[leader][:n].mean(axis=0))
         for i in [c for c in contenders if c != leader]:
