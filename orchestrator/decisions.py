@@ -274,15 +274,21 @@ class SupportSet:
     hinges: list[float]
 
 
+def _rows_of(
+    inputs: UpdateInputs, members: Sequence[Member], config: ExperimentConfig
+) -> FloatArray:
+    """D (`inputs.members`) or R (`inputs.reference`) as the matrix `(N, K)` the decisions read
+    (`demonstration_matrix` in the run's mode)."""
+    return demonstration_matrix(inputs.member_features, members, mode=config.demonstrations)[0]
+
+
 def learner_contest(
     inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams
 ) -> Contest:
     """The learner choice of section 5, step 3, as a contest on paired selection episodes
     (section 7.2): J against D at alpha_t, ties to the lowest seed (`choose_learner`). Under
     the fixed rule, one look at the M episodes: the lowest J."""
-    demos, _, _ = demonstration_matrix(
-        inputs.member_features, inputs.members, mode=config.demonstrations
-    )
+    demos = _rows_of(inputs, inputs.members, config)
     seeds = [c.seed for c in inputs.candidates]
 
     def statistic(f: FloatArray) -> float:
@@ -338,9 +344,7 @@ def _gamma_settled(
 ) -> bool:
     """No more episodes would change the stop rule's reading: gamma on the means is below 1,
     or it is 1 at the selection confidence too."""
-    reference, _, _ = demonstration_matrix(
-        inputs.member_features, inputs.reference, mode=config.demonstrations
-    )
+    reference = _rows_of(inputs, inputs.reference, config)
     if dominance(episodes.mean(axis=0), reference, tol=params.dominance_tol) < 1.0:
         return True
     return _confident_gamma(inputs, config, params, episodes) == 1.0
@@ -497,9 +501,7 @@ def _scored(
     mean = episodes.mean(axis=0)
     confident = _confident_gamma(inputs, config, params, episodes)
     if confident is None:
-        reference, _, _ = demonstration_matrix(
-            inputs.member_features, inputs.reference, mode=config.demonstrations
-        )
+        reference = _rows_of(inputs, inputs.reference, config)
         gamma = float(dominance(mean, reference, tol=params.dominance_tol))
     else:
         gamma = confident
@@ -554,9 +556,7 @@ def plan_final(
     best, episodes = inputs.incumbent, inputs.incumbent_episodes
     if evidence.needed or best is None or episodes is None:
         raise ValueError("the final retraining is decided on complete evidence and an incumbent")
-    demos, _, _ = demonstration_matrix(
-        inputs.member_features, inputs.members, mode=config.demonstrations
-    )
+    demos = _rows_of(inputs, inputs.members, config)
     learner = inputs.candidates[evidence.contest.leader]
     n = evidence.judged
     ours = _scored(inputs, config, params, demos, learner.episodes[:n])
