@@ -9,7 +9,7 @@ means across candidates of about 38 and 53 points: the campaign's 33 to 56 withi
 (the measured within-model spread is bimodal: 1 to 3 points for a walker that never falls, 110
 to 150 for one that sometimes does, which the mixture reproduces). The decision
 statistic is the mean cost -return / 100 (a linear J); seeds are paired, the noise independent
-(the measured correlation of two candidates' returns on the same seeds is 0.02 to 0.10).
+(the measured correlation of two candidates' returns on the same seeds: median 0.02, mean 0.10).
 
     python -m bench.selection_simulation [--trials 2000] [--candidates 2 4]
 """
