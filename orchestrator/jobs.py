@@ -315,10 +315,11 @@ class JobRunner:
             return True
         parent_id = job.spec.parent_model_id
         parent_ref = None if parent_id is None else self._shared(parent_id)
-        checkpoints = self.storage / "checkpoints" / f"job-{job.job_id}"
+        # Absolute: a Ray worker's working directory is its node's (`ray start`'s), not ours.
+        checkpoints = (self.storage / "checkpoints" / f"job-{job.job_id}").absolute()
         logs = None
         if self.tensorboard_dir is not None:
-            logs = str(self.tensorboard_dir / f"job-{job.job_id}")
+            logs = str((self.tensorboard_dir / f"job-{job.job_id}").absolute())
         spec = job.spec
         if spec.train is not None:
             train = dataclasses.replace(

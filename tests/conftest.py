@@ -1,4 +1,5 @@
-"""Shared fixtures: a working directory and a database per test, one Ray cluster per session.
+"""Shared fixtures: a working directory and a database per test, one Ray cluster per test
+process (each of pytest-xdist's two).
 
 This module is loaded by every test, the numpy-only `tests/minsub_core` included, so it imports
 nothing heavy: `tests.support` (which pulls in SQLAlchemy, Ray and SB3 through the orchestrator)
@@ -32,8 +33,8 @@ def db_url(tmp_path: Path) -> str:
 
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[str]:
-    """The test session's one Ray cluster (`ray start --head`, 2 CPUs, one node), started by the
-    first test that needs it: every test that runs on Ray shares it."""
+    """The test process's one Ray cluster (`ray start --head`, 2 CPUs, one node), started by the
+    first test that needs it: every test of the process that runs on Ray shares it."""
     from tests.support import RayNode, free_port, short_temp_dir
 
     port = free_port()
@@ -54,3 +55,4 @@ def ray_cluster() -> Iterator[str]:
     finally:
         head.kill()
         shutil.rmtree(temp, ignore_errors=True)
+

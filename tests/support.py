@@ -277,6 +277,14 @@ def drive_inline(
     return run_id, coordinator.drive()
 
 
+def uninterrupted_state(folder: Path, config: ExperimentConfig) -> dict[str, Any]:
+    """What an uninterrupted run of `config` decides (`final_state`), driven in this process in a
+    database under `folder`: without Ray, the same decisions (ALGORITHM.md section 8)."""
+    url = f"sqlite:///{folder / 'minsub.db'}"
+    assert drive_inline(url, config, folder / "runs") == (1, "done")
+    return final_state(url, 1)
+
+
 CLI = [sys.executable, "-m", "cli"]
 
 
@@ -297,7 +305,27 @@ def minsub(
     )
 
 
-def job_snapshot(url: str) -> dict[tuple[str, int, int], tuple[str, int]]:
+Jobs = dict[tuple[str, int, int], tuple[str, int]]
+"""`job_snapshot`'s: (kind, iteration, slot) -> (state, attempts)"""
+
+
+def assert_kept(before: Jobs, after: Jobs) -> None:
+    """No job done in `before` was trained again by `after`."""
+    for key, (state, attempts) in before.items():
+        if state == "done":
+            assert after[key] == ("done", attempts), key
+
+
+def assert_resumed_as_uninterrupted(url: str, before: Jobs, reference: dict[str, Any]) -> None:
+    """No job done before the fault was trained again, none is left open, and the run decided
+    what the uninterrupted one did."""
+    after = job_snapshot(url)
+    assert_kept(before, after)
+    assert all(state == "done" for state, _ in after.values())
+    assert final_state(url, 1) == reference
+
+
+def job_snapshot(url: str) -> Jobs:
     """Every job of the database by what it is: (kind, iteration, slot) -> (state, attempts)."""
     with session_scope(make_engine(url)) as s:
         return {

@@ -62,8 +62,16 @@ def test_the_readme_offers_the_smoke_run_right_under_the_setup() -> None:
 
 
 @pytest.mark.slow
-def test_every_readme_command_runs(tmp_path: Path) -> None:
-    env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0", "COLUMNS": "200"}
+def test_every_readme_command_runs(tmp_path: Path, ray_cluster: str) -> None:
+    """On the test session's Ray cluster (`$RAY_ADDRESS`, as on a cluster's head node): Ray's
+    start is not what these commands show, and `tests/cli/test_cli.py` launches one of its own."""
+    from tests.orchestrator.test_presets import check_the_smoke_run
+
+    env = os.environ | {
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "COLUMNS": "200",
+        "RAY_ADDRESS": ray_cluster,
+    }
     ran = []
     for command in readme_commands():
         if command == QUICK_LAUNCH:
@@ -76,3 +84,5 @@ def test_every_readme_command_runs(tmp_path: Path) -> None:
     assert (tmp_path / "run1.png").stat().st_size > 10_000
     assert (tmp_path / "cursor.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert len(ran) >= 12
+    assert ran[0] == "minsub-orch launch --preset smoke --workers 2"
+    check_the_smoke_run(f"sqlite:///{tmp_path / 'minsub.db'}", 1)

@@ -350,6 +350,10 @@ def test_train_stores_a_model_that_render_draws(tmp_path: Path) -> None:
         "torque=-1,fall=0",
         "--timesteps",
         "64",
+        # One short rollout: the zoo's BipedalWalker settings collect 32 x 2,048 steps and take
+        # 10 epochs over them however few timesteps are asked for (a minute and a half here).
+        "--hyperparams",
+        '{"n_envs": 1, "n_steps": 64, "batch_size": 64, "n_epochs": 1}',
         "--episodes",
         "1",
         "--db",

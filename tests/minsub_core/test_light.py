@@ -77,6 +77,8 @@ def test_core_tests_pass_without_the_heavy_stack(tmp_path: Path) -> None:
             "-q",
             "-p",
             "no:cacheprovider",
+            "-n",
+            "0",  # one process: the project's addopts ask for two
         ],
         blocker,
         log,

@@ -31,14 +31,17 @@ from orchestrator.config import config_to_toml
 from orchestrator.failpoints import failpoint
 from tests.support import (
     CLI,
+    Jobs,
     PostgresServer,
-    drive_inline,
+    assert_kept,
+    assert_resumed_as_uninterrupted,
     final_state,
     integrity,
     job_snapshot,
     minsub,
     postgres_bin,
     tiny_config,
+    uninterrupted_state,
 )
 
 pytestmark = pytest.mark.slow
@@ -55,11 +58,7 @@ def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """What an uninterrupted run decides (in this process, without Ray: the same decisions)."""
-    folder = tmp_path_factory.mktemp("uninterrupted")
-    url = f"sqlite:///{folder / 'minsub.db'}"
-    assert drive_inline(url, CONFIG, folder / "runs") == (1, "done")
-    return final_state(url, 1)
+    return uninterrupted_state(tmp_path_factory.mktemp("uninterrupted"), CONFIG)
 
 
 @pytest.fixture(scope="module")
@@ -80,26 +79,6 @@ def postgres() -> Iterator[PostgresServer]:
 
 def args(url: str, cluster: str, storage: Path) -> list[str]:
     return ["--address", cluster, "--db", url, "--storage", str(storage)]
-
-
-Jobs = dict[tuple[str, int, int], tuple[str, int]]
-"""`job_snapshot`'s: (kind, iteration, slot) -> (state, attempts)"""
-
-
-def assert_kept(before: Jobs, after: Jobs) -> None:
-    """No job done in `before` was trained again by `after`."""
-    for key, (state, attempts) in before.items():
-        if state == "done":
-            assert after[key] == ("done", attempts), key
-
-
-def assert_resumed_as_uninterrupted(url: str, before: Jobs, reference: dict[str, Any]) -> None:
-    """No job done before the fault was trained again, none is left open, and the run decided
-    what the uninterrupted one did."""
-    after = job_snapshot(url)
-    assert_kept(before, after)
-    assert all(state == "done" for state, _ in after.values())
-    assert final_state(url, 1) == reference
 
 
 class Stopped:

@@ -1,31 +1,36 @@
 """The smoke preset, a newcomer's first run, shows the method working and not only the loop: the
 learner beats part of its novice pool on every feature (issue 13: it ended with gamma 0 in every
-iteration). Driven in-process; a Ray run of the same config makes the same trainings."""
+iteration).
+
+The run itself is the README's first walkthrough command, which `tests/test_readme.py` runs on Ray
+and checks with `check_the_smoke_run` below: one smoke run for both (ALGORITHM.md section 8: a
+Ray run makes the same trainings as one driven in-process)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import pytest
+from typing import Any
 
 from db.engine import make_engine, session_scope
 from orchestrator.loading import build_config
 from orchestrator.summaries import run_status
-from tests.support import drive_inline
 
 
-@pytest.mark.slow
-def test_the_smoke_preset_reaches_gamma_above_zero(db_url: str, tmp_path: Path) -> None:
-    """On the held-out episodes (what to report): iteration 0's learner and the result. The
-    preset decides sequentially (ALGORITHM.md 7.2): its selection episodes per candidate are
-    more than the 5 of `eval_episodes` where a choice is close."""
+def test_the_smoke_preset_reports_on_held_out_episodes_and_decides_sequentially() -> None:
     config = build_config(preset="smoke")
     assert (config.report_episodes, config.final_report_episodes) == (3, 20)
-    assert config.selection_rule().sequential
-    run_id, state = drive_inline(db_url, config, tmp_path / "runs")
-    assert state == "done"
+    rule = config.selection_rule()
+    assert rule.sequential and (rule.first, rule.max_episodes) == (5, 20)
+
+
+def check_the_smoke_run(db_url: str, run_id: int) -> None:
+    """The smoke run `run_id` reached gamma > 0 on the held-out episodes (what to report), in
+    iteration 0's learner and in the result; its sequential selection (ALGORITHM.md 7.2) spent more
+    than the 5 episodes of `eval_episodes` on some candidate where a choice was close, never more
+    than 20."""
+    config = build_config(preset="smoke")
     with session_scope(make_engine(db_url)) as session:
-        status = run_status(session, run_id)
+        status: dict[str, Any] = run_status(session, run_id)
+    assert status["state"] == "done"
     iterations = status["iterations"]
     assert len(iterations) == config.iterations
     assert iterations[0]["report_gamma"] > 0, [it["report_gamma"] for it in iterations]

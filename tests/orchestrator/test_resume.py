@@ -17,72 +17,67 @@ from sqlalchemy import select
 from db.engine import make_engine, session_scope
 from db.models import Job
 from orchestrator.config import config_to_toml
-from tests.support import final_state, integrity, job_snapshot, minsub, tiny_config
+from tests.support import (
+    Jobs,
+    assert_kept,
+    assert_resumed_as_uninterrupted,
+    final_state,
+    integrity,
+    job_snapshot,
+    minsub,
+    tiny_config,
+    uninterrupted_state,
+)
 
 pytestmark = pytest.mark.slow
+
+CONFIG = tiny_config(iterations=2)
 
 
 @pytest.fixture(scope="module")
 def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("config") / "tiny.toml"
-    path.write_text(config_to_toml(tiny_config(iterations=2), preset="smoke"))
+    path.write_text(config_to_toml(CONFIG, preset="smoke"))
     return path
 
 
 @pytest.fixture(scope="module")
-def reference(
-    ray_cluster: str, config_file: Path, tmp_path_factory: pytest.TempPathFactory
-) -> dict[str, Any]:
-    folder = tmp_path_factory.mktemp("uninterrupted")
-    url = f"sqlite:///{folder / 'minsub.db'}"
-    done = minsub(
-        [
-            "launch",
-            "--config",
-            str(config_file),
-            "--address",
-            ray_cluster,
-            "--db",
-            url,
-            "--storage",
-            str(folder / "runs"),
-        ]
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    return final_state(url, 1)
+def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return uninterrupted_state(tmp_path_factory.mktemp("uninterrupted"), CONFIG)
 
 
-@pytest.mark.parametrize(
-    "failpoint",
-    [
-        "pool_init_job_stored:2",  # during pool initialisation
-        "candidate_job_stored:1",  # while candidates are training
-        "before_update:1",  # the iteration's last job is stored, its update is not
-        "augmentation:1",  # inside the update's transaction, during augmentation
-    ],
-)
-def test_a_killed_coordinator_resumes_to_the_uninterrupted_state(
-    failpoint: str, ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
+DANGEROUS_MOMENTS = [
+    "pool_init_job_stored:2",  # during pool initialisation
+    "candidate_job_stored:1",  # while candidates are training
+    "before_update:1",  # the iteration's last job is stored, its update is not
+    "augmentation:1",  # inside the update's transaction, during augmentation
+]
+"""In the order one run meets them (iteration 0's): each one kills the process that resumed the
+run from the one before."""
+
+
+def test_a_coordinator_killed_at_each_dangerous_moment_resumes_to_the_uninterrupted_state(
+    ray_cluster: str, config_file: Path, reference: dict[str, Any], tmp_path: Path
 ) -> None:
+    """One run killed at every moment in turn, the launch at the first and each resume at the
+    next (a kill of a resumed run is as dangerous as one of a new run, and each coordinator
+    process costs seconds); after every kill no finished job is lost or trained again, and the
+    last resume ends in the uninterrupted run's state."""
     url = f"sqlite:///{tmp_path / 'minsub.db'}"
     common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
-    killed = minsub(
-        ["launch", "--config", str(config_file), *common], env={"MINSUB_FAILPOINT": failpoint}
-    )
-    assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
-    assert integrity(url) == "ok"
-    before = job_snapshot(url)
-
-    resumed = minsub(["resume", "1", *common])
+    before: Jobs = {}
+    command = ["launch", "--config", str(config_file), *common]
+    for failpoint in DANGEROUS_MOMENTS:
+        killed = minsub(command, env={"MINSUB_FAILPOINT": failpoint})
+        assert killed.returncode == -signal.SIGKILL, (failpoint, killed.stdout + killed.stderr)
+        assert integrity(url) == "ok", failpoint
+        after = job_snapshot(url)
+        assert_kept(before, after)
+        before, command = after, ["resume", "1", *common]
+    resumed = minsub(command)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert integrity(url) == "ok"
-    after = job_snapshot(url)
-    # No finished job was trained again, none was lost.
-    for key, (state, attempts) in before.items():
-        if state == "done":
-            assert after[key] == ("done", attempts), key
-    assert all(state == "done" for state, _ in after.values())
-    assert final_state(url, 1) == reference
+    assert_resumed_as_uninterrupted(url, before, reference)
 
 
 def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(

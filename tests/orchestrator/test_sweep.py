@@ -43,8 +43,18 @@ concurrent = 1
 iterations = 1
 candidate_timesteps = 256
 eval_episodes = 3
-pool = { timesteps = 512 }
+report_episodes = 2
+final_report_episodes = 4
 hyperparams = { n_steps = 128, batch_size = 64, n_epochs = 2 }
+selection = { max_episodes = 3 }  # the fixed rule
+
+[base.pool]  # the smoke preset's novices, all at the pool's budget (the preset trains one longer)
+timesteps = 512
+novices = [
+    { name = "default", weights = {} },
+    { name = "wasteful", weights = { effort = -1.0 } },
+    { name = "dawdler", weights = { time = 0.0 } },
+]
 
 [grid]
 augmentation = [false, true]

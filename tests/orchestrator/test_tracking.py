@@ -202,6 +202,24 @@ def test_tensorboard_holds_each_iterations_minsub_scalars_once(tmp_path: Path) -
     assert expected["report/gamma", 2] == its[2].report_gamma
 
 
+def test_a_relative_storage_reaches_the_workers_as_absolute_folders(tmp_path: Path) -> None:
+    """A Ray worker runs in its node's working directory (`ray start`'s), not the coordinator's:
+    SB3's TensorBoard logs and the checkpoints must go to the run's storage all the same."""
+    config = tiny_config(iterations=1, checkpoint_every=128)
+    engine = make_engine(f"sqlite:///{tmp_path / 'minsub.db'}")
+    upgrade(engine)
+    storage = Path("storage")  # the tests run in tmp_path
+    run_id = create_run(engine, config, storage_root=storage)
+    dispatcher = scripted(engine)
+    assert drive(engine, run_id, storage, [], dispatcher=dispatcher, tensorboard=True) == "done"
+    trainings = [s.spec.train for s in dispatcher.submissions if s.spec.train is not None]
+    assert trainings
+    for train in trainings:
+        for folder in (train.tensorboard_dir, train.checkpoint_dir):
+            assert folder is not None and Path(folder).is_absolute(), folder
+            assert Path(folder).is_relative_to(tmp_path / "storage"), folder
+
+
 def test_a_run_resumed_after_a_crash_continues_its_trackers_without_a_duplicated_step(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
