@@ -4,19 +4,18 @@ Hyperparameters stay plain data (numbers, strings, lists, dicts) everywhere they
 `TrainSpec`, through Ray, in a model's metadata. Only `sb3_kwargs` turns them into the objects
 stable-baselines3 wants (schedules, activation classes, action noise).
 
-BipedalWalker defaults are rl-baselines3-zoo's tuned entries for `BipedalWalker-v3`:
-- PPO: https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/hyperparams/ppo.yml
-  (`BipedalWalker-v3`: normalize, n_envs 32, n_steps 2048, batch 64, gae 0.95, gamma 0.999,
-  10 epochs, ent 0.0, lr 3e-4, clip 0.18; the zoo's `n_timesteps: 5e6` is the spec's budget here).
-- SAC: https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/hyperparams/sac.yml
-  (`BipedalWalker-v3`, marked "Tuned").
-- TD3: https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/hyperparams/td3.yml
-  (`BipedalWalker-v3`: gamma 0.98, buffer 200000, learning_starts 10000, normal noise 0.1,
-  train_freq one episode, gradient_steps -1, lr 1e-3, net_arch [400, 300]; read off a quoted
-  copy of that entry: the copy of td3.yml checked here was an older one with only
-  `BipedalWalker-v2`, so compare with your zoo version).
-BipedalWalkerHardcore-v3 uses the zoo's own Hardcore entries of the same files (TD3 has none
-there: it uses the BipedalWalker entry).
+BipedalWalker defaults are rl-baselines3-zoo's entries for `BipedalWalker-v3` and
+`BipedalWalkerHardcore-v3` in the hyperparameter files of rl_zoo3 2.9.2, the version the lock
+installs (`rl_zoo3/hyperparams/{ppo,td3,sac}.yml`; the zoo's `n_timesteps` is the spec's budget
+here, not a hyperparameter). `tests/workers/test_hyperparams.py` compares them with the installed
+files, so that a zoo release that changes one fails there:
+- PPO, BipedalWalker-v3: normalize, n_envs 32, n_steps 2048, batch 64, gae 0.95, gamma 0.999,
+  10 epochs, ent 0.0, lr 3e-4, clip 0.18.
+- TD3, BipedalWalker-v3: gamma 0.98, buffer 200000, learning_starts 10000, normal noise 0.1,
+  train_freq 1, gradient_steps 1, lr 1e-3, net_arch [400, 300]; Hardcore: its own entry (gamma
+  0.99, buffer 1e6, batch 256, lr lin_7e-4), which the zoo marks "To be tuned".
+- SAC, BipedalWalker-v3 ("Tuned"): gSDE with log_std_init -3 and use_expln; Hardcore "Almost
+  tuned".
 
 Extra keys beyond SB3's constructor arguments (as in the zoo): `policy`, `n_envs`, `normalize`
 (bool or {"norm_obs": bool, "norm_reward": bool}; VecNormalize's gamma follows the algorithm's
@@ -98,8 +97,8 @@ _BIPEDAL: dict[str, dict[str, Any]] = {
         "learning_starts": 10_000,
         "noise_type": "normal",
         "noise_std": 0.1,
-        "gradient_steps": -1,
-        "train_freq": [1, "episode"],
+        "gradient_steps": 1,
+        "train_freq": 1,
         "learning_rate": 1e-3,
         "policy_kwargs": {"net_arch": [400, 300]},
     },
@@ -116,7 +115,7 @@ _BIPEDAL: dict[str, dict[str, Any]] = {
         "gradient_steps": 64,
         "learning_starts": 10_000,
         "use_sde": True,
-        "policy_kwargs": {"log_std_init": -3, "net_arch": [400, 300]},
+        "policy_kwargs": {"log_std_init": -3, "net_arch": [400, 300], "use_expln": True},
     },
 }
 
@@ -135,7 +134,19 @@ _BIPEDAL_HARDCORE: dict[str, dict[str, Any]] = {
         "learning_rate": "lin_2.5e-4",
         "clip_range": "lin_0.2",
     },
-    "td3": _BIPEDAL["td3"],
+    # rl-baselines3-zoo hyperparams/td3.yml, BipedalWalkerHardcore-v3 ("To be tuned")
+    "td3": {
+        "policy": "MlpPolicy",
+        "gamma": 0.99,
+        "buffer_size": 1_000_000,
+        "learning_starts": 10_000,
+        "noise_type": "normal",
+        "noise_std": 0.1,
+        "batch_size": 256,
+        "train_freq": 1,
+        "learning_rate": "lin_7e-4",
+        "policy_kwargs": {"net_arch": [400, 300]},
+    },
     # rl-baselines3-zoo hyperparams/sac.yml, BipedalWalkerHardcore-v3 ("Almost tuned")
     "sac": {
         "policy": "MlpPolicy",

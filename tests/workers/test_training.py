@@ -253,12 +253,20 @@ def test_bad_job_specs(kwargs: dict[str, Any], field: str) -> None:
         JobSpec(**args)
 
 
-def test_torch_threads_are_pinned_then_restored(monkeypatch: pytest.MonkeyPatch) -> None:
-    before = torch.get_num_threads()
-    seen: list[int] = []
-    train(_spec(timesteps=256), progress=lambda *_: seen.append(torch.get_num_threads()))
-    assert seen and set(seen) == {1}
-    assert torch.get_num_threads() == before
+@pytest.mark.parametrize("algo", ["ppo", "td3", "sac"])
+def test_torch_threads_are_pinned_then_restored(algo: str) -> None:
+    """One torch thread per training, whichever the learner (one Ray task = one CPU; two threads
+    made SAC ten times slower on a busy machine), and the caller's count back afterwards."""
+    outside = torch.get_num_threads()
+    torch.set_num_threads(2)  # the caller's, not one already
+    try:
+        seen: list[int] = []
+        spec = _spec(timesteps=256, algo=algo)
+        train(spec, progress=lambda *_: seen.append(torch.get_num_threads()))
+        assert seen and set(seen) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(outside)
 
 
 def test_tensorboard_logs(tmp_path: Path) -> None:

@@ -1,0 +1,66 @@
+"""The BipedalWalker defaults are the installed rl-baselines3-zoo's own entries
+(`workers.hyperparams`): read off its hyperparameter files, which the lock pins with rl_zoo3."""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from workers.hyperparams import DEFAULTS
+from workers.specs import TrainSpec
+from workers.training import build_model
+
+ZOO_ONLY = frozenset({"n_timesteps"})
+"""The zoo's training budget: the spec's `timesteps` here, not a hyperparameter."""
+ZOO_ENVS = ("BipedalWalker-v3", "BipedalWalkerHardcore-v3")
+
+
+def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """The installed zoo's entry for (algo, env_id), its `policy_kwargs` ("dict(...)", which the
+    zoo evaluates as Python) read as data."""
+    yaml = pytest.importorskip("yaml")
+    spec = importlib.util.find_spec("rl_zoo3")  # found, not imported: the zoo loads SB3 and gym
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("rl_zoo3 is not installed (the dev extra)")
+    folder = Path(next(iter(spec.submodule_search_locations))) / "hyperparams"
+    entry = dict(yaml.safe_load((folder / f"{algo}.yml").read_text())[env_id])
+    if isinstance(entry.get("policy_kwargs"), str):
+        call = ast.parse(entry["policy_kwargs"], mode="eval").body
+        assert isinstance(call, ast.Call) and isinstance(call.func, ast.Name), entry
+        assert call.func.id == "dict" and not call.args, entry
+        entry["policy_kwargs"] = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
+    return {key: value for key, value in entry.items() if key not in ZOO_ONLY}
+
+
+@pytest.mark.parametrize("env_id", ZOO_ENVS)
+@pytest.mark.parametrize("algo", ["ppo", "td3", "sac"])
+def test_the_defaults_are_the_installed_zoos_entries(algo: str, env_id: str) -> None:
+    assert DEFAULTS[env_id][algo] == zoo_entry(algo, env_id)
+
+
+@pytest.mark.parametrize("env_id", ZOO_ENVS)
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_sb3_builds_the_off_policy_defaults_as_the_zoo_wrote_them(algo: str, env_id: str) -> None:
+    """What SB3 made of them: one gradient step per env step for TD3 (not one per episode, as an
+    older zoo had), and SAC's gSDE with `use_expln` on BipedalWalker-v3."""
+    built = build_model(TrainSpec(env_id=env_id, weights={}, seed=0, timesteps=1, algo=algo))
+    try:
+        model: Any = built.model
+        zoo = zoo_entry(algo, env_id)
+        assert (model.train_freq.frequency, model.train_freq.unit.value) == (
+            zoo["train_freq"],
+            "step",
+        )
+        assert model.gradient_steps == zoo.get("gradient_steps", 1)  # SB3's own default: 1
+        assert model.buffer_size == zoo["buffer_size"] and model.gamma == zoo["gamma"]
+        if algo == "sac":
+            assert model.policy.actor.use_sde == zoo.get("use_sde", False)
+            assert getattr(model.policy.actor, "use_expln", False) == zoo["policy_kwargs"].get(
+                "use_expln", False
+            )
+    finally:
+        built.venv.close()
