@@ -85,7 +85,9 @@ def test_core_tests_pass_without_the_heavy_stack(tmp_path: Path) -> None:
     )
     out = done.stdout + done.stderr
     assert done.returncode == 0, out
-    summary = out.strip().splitlines()[-1]
+    # The summary is stdout's last line; stderr may end with a warning from a pytest plugin the
+    # machine has besides the project's (CI's Python has pytest-benchmark, which warns under xdist).
+    summary = done.stdout.strip().splitlines()[-1]
     assert " passed" in summary, out
     assert "skipped" not in summary, out  # every core test runs, none skips for a missing module
     assert not log.exists(), f"heavy imports attempted: {log.read_text().split()}"
