@@ -17,6 +17,27 @@ import pytest
 # The numeric pin (workers.numerics) before any test loads torch, as `minsub-orch` does.
 import workers  # noqa: F401
 
+LONG_POLE = "tests/test_readme.py"
+"""The file of the suite's longest test (the README walkthrough, 3 to 6 minutes on 2 cores)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Longest work first, so that the other worker's shorter tests fill in around it: the README
+    walkthrough's file, then the files with slow tests, then the rest, each file's tests in their
+    own order. pytest-xdist hands out whole files in this order (`--dist loadfile` with
+    `--no-loadscope-reorder`, the project's addopts); its default order, the files with the most
+    tests first, left the walkthrough to the end, alone on one worker while the other idled."""
+    files: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+
+    def rank(name: str) -> int:
+        if name == LONG_POLE:
+            return 0
+        return 1 if any(item.get_closest_marker("slow") for item in files[name]) else 2
+
+    items[:] = [item for name in sorted(files, key=rank) for item in files[name]]
+
 
 @pytest.fixture(autouse=True)
 def _cwd_in_tmp_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -55,4 +76,3 @@ def ray_cluster() -> Iterator[str]:
     finally:
         head.kill()
         shutil.rmtree(temp, ignore_errors=True)
-

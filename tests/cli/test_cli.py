@@ -264,7 +264,9 @@ def test_a_database_server_that_does_not_answer_exits_2(command: list[str]) -> N
 
 
 @pytest.mark.slow
-def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
+def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path, ray_cluster: str) -> None:
+    """On the test process's Ray cluster (`$RAY_ADDRESS`): a launch that starts a Ray of its own
+    is `tests/test_docker.py`'s."""
     exe = shutil.which("minsub-orch")
     assert exe, "the console script is installed"
     config = tmp_path / "tiny.toml"
@@ -276,7 +278,7 @@ def test_installed_launch_smoke_runs_to_the_end(tmp_path: Path) -> None:
         capture_output=True,
         text=True,
         timeout=600,
-        env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0"},
+        env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ADDRESS": ray_cluster},
     )
     assert done.returncode == 0, done.stdout + done.stderr
     # Not a terminal: the first line is the bare run id, for scripts; then the same for people.
