@@ -20,7 +20,7 @@ from orchestrator.evidence import SelectionRule
 from orchestrator.seeding import eval_seeds, report_seeds
 from orchestrator.tracker_names import TrackerName
 
-PRESETS = ("smoke", "quick", "paper")
+PRESETS = ("smoke", "quick", "td3", "paper")
 DEFAULT_PRESET = "quick"
 
 
@@ -43,6 +43,8 @@ class NoviceConfig(_Strict):
     """Training budget of this novice; default `pool.timesteps`."""
 
 
+Algo = Literal["ppo", "td3", "sac"]
+"""A stable-baselines3 learner (`workers.hyperparams.ALGORITHMS`)."""
 DemonstratorKind = Literal["sb3", "actions", "minari", "features"]
 POLICY_KINDS = frozenset({"novice", "sb3"})
 """Member kinds that can act (evaluated on the run's seeds, possible warm-start parents)."""
@@ -62,7 +64,7 @@ class DemonstratorConfig(_Strict):
     """The file (or folder) to read; relative paths are relative to the working directory. For
     `minari`, a dataset id as `minari.load_dataset` takes it (under `MINARI_DATASETS_PATH`) or a
     dataset folder."""
-    algo: Literal["ppo", "td3", "sac"] | None = None
+    algo: Algo | None = None
     """`sb3`: the algorithm of the zip; default: read from the zip's data."""
     vecnormalize: str | None = None
     """`sb3`: a pickled `VecNormalize` saved with the model (`vecnormalize.pkl`); a zoo folder's
@@ -80,6 +82,13 @@ class PoolConfig(_Strict):
 
     timesteps: int = Field(default=120_000, gt=0)
     """Default training budget of each novice."""
+    algo: Algo | None = None
+    """The novices' learner; default: the run's `algo`. PPO novices beside an off-policy learner
+    (the `td3` preset) cost minutes where TD3's would cost hours, and R only needs their
+    features; with another learner than the run's, `initial_learner` must be `scratch`."""
+    hyperparams: dict[str, Any] | None = None
+    """Overrides of the novices' learner's defaults; default: the run's `hyperparams` when the
+    novices' learner is the run's, none otherwise."""
     novices: list[NoviceConfig] = Field(default_factory=list)
     """Novices trained under deliberately skewed weights, so that none is good on every feature."""
     demonstrators: list[DemonstratorConfig] = Field(default_factory=list)
@@ -207,8 +216,9 @@ class ExperimentConfig(_Strict):
     """u_k: weights of components outside F (default 1 each)."""
     pad: bool = True
     """Length-fair features: pad rate components of failed episodes to the horizon."""
-    algo: Literal["ppo", "td3", "sac"] = "ppo"
-    """The stable-baselines3 learner."""
+    algo: Algo = "ppo"
+    """The stable-baselines3 learner (of the candidates and the final retraining; the novices'
+    is `pool.algo`)."""
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     """Overrides of the learner's default hyperparameters (rl-baselines3-zoo's, see workers)."""
     seed: int = Field(default=0, ge=0)
@@ -309,6 +319,18 @@ class ExperimentConfig(_Strict):
                 "every model has its training job's eval_episodes; raise selection.max_episodes "
                 "too (equal to eval_episodes: the fixed rule)"
             )
+        novice_algo, _ = self.novice_learner()
+        if (
+            self.warm_start
+            and self.initial_learner == "best_pool"
+            and self.pool.novices
+            and novice_algo != self.algo
+        ):
+            raise ValueError(
+                f"initial_learner = 'best_pool' continues a novice, but the novices' learner "
+                f"(pool.algo = {novice_algo!r}) is not the run's ({self.algo!r}): set "
+                "initial_learner = 'scratch', or the same algo for both"
+            )
         if cap is not None and cap > self.eval_episodes and self.eval_episodes < 2:
             raise ValueError("sequential selection needs eval_episodes >= 2 (a spread to test)")
         selection = set(eval_seeds(self.seed, self.selection_rule().max_episodes))
@@ -328,6 +350,14 @@ class ExperimentConfig(_Strict):
             max_episodes=self.selection.max_episodes or self.eval_episodes,
             confidence=self.selection.confidence,
         )
+
+    def novice_learner(self) -> tuple[Algo, dict[str, Any]]:
+        """The novices' algorithm and hyperparameter overrides (`pool.algo`, `pool.hyperparams`,
+        with the run's as their defaults)."""
+        algo = self.pool.algo or self.algo
+        if self.pool.hyperparams is not None:
+            return algo, dict(self.pool.hyperparams)
+        return algo, dict(self.hyperparams) if algo == self.algo else {}
 
     def pool_size(self) -> int:
         """The largest size of D: `pool.size`, default the size of R."""

@@ -84,6 +84,10 @@ def new_jobs(
     """Add one stage's jobs, slot i training under `weights[i]` for `timesteps[i]` with the seed
     derived for (kind, iteration, slot) (`orchestrator.seeding`)."""
     parent_hash = None if parent is None else parent.artifact_hash
+    if kind == JobKind.POOL:
+        algo, hyperparams = config.novice_learner()
+    else:
+        algo, hyperparams = config.algo, dict(config.hyperparams)
     jobs = []
     for slot, (w, steps) in enumerate(zip(weights, timesteps, strict=True)):
         path = _SEED_PATHS[kind](iteration, slot)
@@ -94,8 +98,8 @@ def new_jobs(
                 weights=w,
                 seed=seed,
                 timesteps=steps,
-                algo=config.algo,
-                hyperparams=config.hyperparams,
+                algo=algo,
+                hyperparams=hyperparams,
                 checkpoint_every=config.checkpoint_every,  # where: per attempt, at dispatch
             ),
             eval_seeds=eval_seeds(config.seed, config.eval_episodes),

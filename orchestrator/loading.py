@@ -154,16 +154,22 @@ def check_environment(config: ExperimentConfig, *, learner: bool = True) -> None
         check_hyperparams(config)
 
 
-LEARNER_KEYS = ("algo", "env_id", "hyperparams")
-"""The config keys `check_hyperparams` reads."""
+LEARNER_KEYS = ("algo", "env_id", "hyperparams", "pool")
+"""The config keys `check_hyperparams` reads (`pool` for `pool.algo` and `pool.hyperparams`)."""
 
 
 def check_hyperparams(config: ExperimentConfig) -> None:
-    """The learner accepts `hyperparams` on the env: known keys, valid values, plain JSON data
-    (what every job's spec checks again, here before anything is written)."""
+    """The learners accept their hyperparameters on the env (the run's `hyperparams`, the
+    novices' `pool.hyperparams`): known keys, valid values, plain JSON data (what every job's
+    spec checks again, here before anything is written)."""
     from workers.hyperparams import check_overrides  # SB3's constructors name the known keys
 
-    try:
-        check_overrides(config.algo, config.env_id, config.hyperparams)
-    except ValueError as exc:
-        raise ConfigError(f"invalid config: {exc}") from None
+    novice_algo, novice_hyperparams = config.novice_learner()
+    learners = {"": (config.algo, dict(config.hyperparams))}
+    if config.pool.novices and (novice_algo, novice_hyperparams) != learners[""]:
+        learners["pool: "] = (novice_algo, novice_hyperparams)
+    for where, (algo, hyperparams) in learners.items():
+        try:
+            check_overrides(algo, config.env_id, hyperparams)
+        except ValueError as exc:
+            raise ConfigError(f"invalid config: {where}{exc}") from None
