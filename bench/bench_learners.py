@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 import workers  # noqa: E402, F401  (the numeric pin, before torch loads)
 
 ENV_ID = "BipedalWalker-v3"
-LEARNERS = ("ppo", "td3", "sac")
+LEARNERS = ("ppo", "td3", "sac", "tqc")
 
 
 def warm_up(algo: str) -> int:

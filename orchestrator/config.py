@@ -43,8 +43,8 @@ class NoviceConfig(_Strict):
     """Training budget of this novice; default `pool.timesteps`."""
 
 
-Algo = Literal["ppo", "td3", "sac"]
-"""A stable-baselines3 learner (`workers.hyperparams.ALGORITHMS`)."""
+Algo = Literal["ppo", "td3", "sac", "tqc"]
+"""A learner (`workers.learners.LEARNERS`: SB3's PPO, TD3 and SAC, sb3-contrib's TQC)."""
 DemonstratorKind = Literal["sb3", "actions", "minari", "features"]
 POLICY_KINDS = frozenset({"novice", "sb3"})
 """Member kinds that can act (evaluated on the run's seeds, possible warm-start parents)."""

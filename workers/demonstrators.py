@@ -40,7 +40,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from workers.envs import adapter_for, horizon, make
 from workers.export import zoo_env_name
-from workers.hyperparams import ALGORITHMS
+from workers.learners import ALGORITHMS, LEARNERS
 from workers.model_bytes import NormStats, dump_model, model_hash
 from workers.rollout import EpisodeRecord, rollout
 from workers.specs import TrainSpec, training_versions
@@ -123,13 +123,13 @@ def _sb3_data(path: Path) -> dict[str, Any]:
 
 
 def _sb3_algo(data: dict[str, Any]) -> str | None:
-    """The algorithm of a zip's data, when it tells (PPO, TD3, SAC), else None."""
+    """The algorithm of a zip's data, when it tells (its policy class's module, or PPO's
+    `clip_range`), else None."""
     policy = data.get("policy_class")
     module = str(policy.get("__module__", "")) if isinstance(policy, dict) else ""
-    if module.startswith("stable_baselines3.sac"):
-        return "sac"
-    if module.startswith("stable_baselines3.td3"):
-        return "td3"
+    for learner in LEARNERS:
+        if learner.policy_module is not None and module.startswith(learner.policy_module):
+            return learner.name
     if "clip_range" in data:
         return "ppo"
     return None
@@ -190,7 +190,8 @@ def _read_vecnormalize(path: Path, obs_shape: tuple[int, ...] | None) -> VecNorm
 def import_sb3(
     path: Path, env_id: str, *, algo: str | None = None, vecnormalize: Path | None = None
 ) -> ImportedPolicy:
-    """An SB3 model zip (PPO, TD3, SAC), or a zoo experiment folder, as this system's artifact.
+    """An SB3 model zip (of any learner of `workers.learners`), or a zoo experiment folder, as
+    this system's artifact.
 
     The algorithm is `algo`, else read from the zip's data, else the zoo folder's parent
     (`<algo>/<env>_<n>/`). The observation and action shapes are checked against `env_id`
@@ -209,7 +210,8 @@ def import_sb3(
     algo = algo or detected or zoo_algo
     if algo is None:
         raise DemonstratorError(
-            f"{source}: cannot tell its algorithm from the zip; set `algo` (ppo, td3 or sac)"
+            f"{source}: cannot tell its algorithm from the zip; set `algo` "
+            f"({', '.join(ALGORITHMS)})"
         )
     spaces = _env_spaces(env_id)
     _check_spaces(

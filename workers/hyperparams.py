@@ -6,7 +6,7 @@ stable-baselines3 wants (schedules, activation classes, action noise).
 
 BipedalWalker defaults are rl-baselines3-zoo's entries for `BipedalWalker-v3` and
 `BipedalWalkerHardcore-v3` in the hyperparameter files of rl_zoo3 2.9.2, the version the lock
-installs (`rl_zoo3/hyperparams/{ppo,td3,sac}.yml`; the zoo's `n_timesteps` is the spec's budget
+installs (`rl_zoo3/hyperparams/{ppo,td3,sac,tqc}.yml`; the zoo's `n_timesteps` is the spec's budget
 here, not a hyperparameter). `tests/workers/test_hyperparams.py` compares them with the installed
 files, so that a zoo release that changes one fails there:
 - PPO, BipedalWalker-v3: normalize, n_envs 32, n_steps 2048, batch 64, gae 0.95, gamma 0.999,
@@ -16,11 +16,13 @@ files, so that a zoo release that changes one fails there:
   0.99, buffer 1e6, batch 256, lr lin_7e-4), which the zoo marks "To be tuned".
 - SAC, BipedalWalker-v3 ("Tuned"): gSDE with log_std_init -3 and use_expln; Hardcore "Almost
   tuned".
+- TQC (sb3-contrib), BipedalWalker-v3: SAC's entry; Hardcore: SAC's with ent_coef "auto".
 
 Extra keys beyond SB3's constructor arguments (as in the zoo): `policy`, `n_envs`, `normalize`
 (bool or {"norm_obs": bool, "norm_reward": bool}; VecNormalize's gamma follows the algorithm's
-gamma, as the zoo does), `noise_type` ("normal" | "ornstein-uhlenbeck") and `noise_std` (TD3/SAC
-action noise). Schedules are written as in the zoo: `"lin_3e-4"` decays linearly to 0.
+gamma, as the zoo does), `noise_type` ("normal" | "ornstein-uhlenbeck") and `noise_std` (action
+noise, off-policy learners only). Schedules are written as in the zoo: `"lin_3e-4"` decays
+linearly to 0.
 `policy_kwargs["activation_fn"]` is a name: "tanh", "relu", "elu", "leaky_relu", "gelu".
 """
 
@@ -35,15 +37,15 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import PPO, SAC, TD3
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
 from torch import nn
 
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "td3": TD3, "sac": SAC}
+from workers.learners import ALGORITHMS, LEARNERS
 
-EXTRA_KEYS = frozenset({"policy", "n_envs", "normalize", "noise_type", "noise_std"})
+EXTRA_KEYS = frozenset({"policy", "n_envs", "normalize"})
+NOISE_KEYS = frozenset({"noise_type", "noise_std"})
+"""Action noise: extra keys of the off-policy learners only (`Learner.off_policy`)."""
 # Constructor arguments that the task sets itself or that are not plain data.
 _RESERVED = frozenset(
     {
@@ -72,6 +74,7 @@ _BASE: dict[str, dict[str, Any]] = {
     "ppo": {"policy": "MlpPolicy", "n_envs": 1, "normalize": False},
     "td3": {"policy": "MlpPolicy", "n_envs": 1, "normalize": False},
     "sac": {"policy": "MlpPolicy", "n_envs": 1, "normalize": False},
+    "tqc": {"policy": "MlpPolicy", "n_envs": 1, "normalize": False},
 }
 
 _BIPEDAL: dict[str, dict[str, Any]] = {
@@ -118,6 +121,9 @@ _BIPEDAL: dict[str, dict[str, Any]] = {
         "policy_kwargs": {"log_std_init": -3, "net_arch": [400, 300], "use_expln": True},
     },
 }
+# sb3-contrib's TQC: rl-baselines3-zoo hyperparams/tqc.yml, BipedalWalker-v3, which is sac.yml's
+# entry key for key (tests/workers/test_hyperparams.py compares each with its own file).
+_BIPEDAL["tqc"] = copy.deepcopy(_BIPEDAL["sac"])
 
 _BIPEDAL_HARDCORE: dict[str, dict[str, Any]] = {
     # rl-baselines3-zoo hyperparams/ppo.yml, BipedalWalkerHardcore-v3
@@ -162,6 +168,9 @@ _BIPEDAL_HARDCORE: dict[str, dict[str, Any]] = {
         "policy_kwargs": {"net_arch": [400, 300]},
     },
 }
+# rl-baselines3-zoo hyperparams/tqc.yml, BipedalWalkerHardcore-v3: sac.yml's entry with the
+# entropy coefficient learned ("auto") instead of 0.005.
+_BIPEDAL_HARDCORE["tqc"] = {**copy.deepcopy(_BIPEDAL_HARDCORE["sac"]), "ent_coef": "auto"}
 
 # The small test environment: settings that learn in seconds on one core (ours, not the zoo's).
 _CURSOR_OFF_POLICY: dict[str, Any] = {
@@ -189,6 +198,7 @@ _CURSOR: dict[str, dict[str, Any]] = {
     },
     "td3": {**_CURSOR_OFF_POLICY, "noise_type": "normal", "noise_std": 0.1},
     "sac": dict(_CURSOR_OFF_POLICY),
+    "tqc": dict(_CURSOR_OFF_POLICY),
 }
 
 DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
@@ -200,10 +210,13 @@ DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 
 @functools.cache
 def allowed_keys(algo: str) -> frozenset[str]:
-    """The hyperparameter names `algo` accepts: its SB3 constructor's, plus `EXTRA_KEYS` (read
-    once: every spec checks its overrides, and `inspect.signature` is slow: docs/BENCHMARKS.md)."""
+    """The hyperparameter names `algo` accepts: its SB3 constructor's, plus `EXTRA_KEYS` and, for
+    an off-policy learner, `NOISE_KEYS` (read once: every spec checks its overrides, and
+    `inspect.signature` is slow: docs/BENCHMARKS.md)."""
     params = inspect.signature(ALGORITHMS[algo].__init__).parameters
-    return frozenset(params) - _RESERVED | EXTRA_KEYS
+    [learner] = [learner for learner in LEARNERS if learner.name == algo]
+    noise = NOISE_KEYS if learner.off_policy else frozenset()
+    return frozenset(params) - _RESERVED | EXTRA_KEYS | noise
 
 
 def check_overrides(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, Any]:

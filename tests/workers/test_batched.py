@@ -9,6 +9,7 @@ import torch
 from torch.nn import functional as F
 
 from workers.batched import BatchedPolicy, RowExactLinear, batched_width, row_exact_linear
+from workers.learners import LEARNERS
 from workers.model_bytes import load_model
 from workers.training import TrainSpec, evaluate, train
 
@@ -51,12 +52,18 @@ def test_a_plain_batched_linear_would_round_otherwise() -> None:
 
 @pytest.fixture(
     scope="module",
-    # TD3 and SAC squash their actions (predict unscales them); training them takes seconds.
-    params=["ppo", *(pytest.param(algo, marks=pytest.mark.slow) for algo in ("td3", "sac"))],
+    # The off-policy learners squash their actions (predict unscales them); training them takes
+    # seconds.
+    params=[
+        "ppo",
+        *(pytest.param(x.name, marks=pytest.mark.slow) for x in LEARNERS if x.off_policy),
+    ],
 )
 def cursor_model(request: pytest.FixtureRequest) -> bytes:
     # PPO on the cursor env normalises its observations (VecNormalize statistics in the model).
-    spec = TrainSpec(env_id=CURSOR, weights={}, seed=3, timesteps=384, algo=request.param)
+    # Seed 4: every learner's episodes end at different steps (TQC's all ran to the time limit
+    # with seed 3).
+    spec = TrainSpec(env_id=CURSOR, weights={}, seed=4, timesteps=384, algo=request.param)
     return train(spec).model
 
 

@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from workers.hyperparams import DEFAULTS
+from workers.learners import LEARNERS
 from workers.specs import TrainSpec
 from workers.training import build_model
 
@@ -37,16 +38,16 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("env_id", ZOO_ENVS)
-@pytest.mark.parametrize("algo", ["ppo", "td3", "sac"])
+@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS])
 def test_the_defaults_are_the_installed_zoos_entries(algo: str, env_id: str) -> None:
     assert DEFAULTS[env_id][algo] == zoo_entry(algo, env_id)
 
 
 @pytest.mark.parametrize("env_id", ZOO_ENVS)
-@pytest.mark.parametrize("algo", ["td3", "sac"])
+@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS if learner.off_policy])
 def test_sb3_builds_the_off_policy_defaults_as_the_zoo_wrote_them(algo: str, env_id: str) -> None:
     """What SB3 made of them: one gradient step per env step for TD3 (not one per episode, as an
-    older zoo had), and SAC's gSDE with `use_expln` on BipedalWalker-v3."""
+    older zoo had), and SAC's and TQC's gSDE with `use_expln` on BipedalWalker-v3."""
     built = build_model(TrainSpec(env_id=env_id, weights={}, seed=0, timesteps=1, algo=algo))
     try:
         model: Any = built.model
@@ -57,7 +58,7 @@ def test_sb3_builds_the_off_policy_defaults_as_the_zoo_wrote_them(algo: str, env
         )
         assert model.gradient_steps == zoo.get("gradient_steps", 1)  # SB3's own default: 1
         assert model.buffer_size == zoo["buffer_size"] and model.gamma == zoo["gamma"]
-        if algo == "sac":
+        if algo in ("sac", "tqc"):
             assert model.policy.actor.use_sde == zoo.get("use_sde", False)
             assert getattr(model.policy.actor, "use_expln", False) == zoo["policy_kwargs"].get(
                 "use_expln", False
