@@ -27,7 +27,6 @@ from cli.common import STORAGE_FAILED
 from db.engine import make_engine, session_scope
 from db.models import Iteration, Job, Model
 from orchestrator.artifacts import ArtifactWriteError, read_artifact, write_artifact
-from orchestrator.config import config_to_toml
 from orchestrator.failpoints import failpoint
 from tests.support import (
     CLI,
@@ -40,25 +39,9 @@ from tests.support import (
     job_snapshot,
     minsub,
     postgres_bin,
-    tiny_config,
-    uninterrupted_state,
 )
 
 pytestmark = pytest.mark.slow
-
-CONFIG = tiny_config(iterations=2)
-
-
-@pytest.fixture(scope="module")
-def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("config") / "tiny.toml"
-    path.write_text(config_to_toml(CONFIG, preset="smoke"))
-    return path
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return uninterrupted_state(tmp_path_factory.mktemp("uninterrupted"), CONFIG)
 
 
 @pytest.fixture(scope="module")

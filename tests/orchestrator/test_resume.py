@@ -26,25 +26,9 @@ from tests.support import (
     job_snapshot,
     minsub,
     tiny_config,
-    uninterrupted_state,
 )
 
 pytestmark = pytest.mark.slow
-
-CONFIG = tiny_config(iterations=2)
-
-
-@pytest.fixture(scope="module")
-def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("config") / "tiny.toml"
-    path.write_text(config_to_toml(CONFIG, preset="smoke"))
-    return path
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return uninterrupted_state(tmp_path_factory.mktemp("uninterrupted"), CONFIG)
-
 
 DANGEROUS_MOMENTS = [
     "pool_init_job_stored:2",  # during pool initialisation
