@@ -26,9 +26,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import workers  # noqa: E402, F401  (the numeric pin, before torch loads)
+from workers.learners import BY_NAME  # noqa: E402
 
 ENV_ID = "BipedalWalker-v3"
-LEARNERS = ("ppo", "td3", "sac", "tqc")
+LEARNERS = tuple(BY_NAME)
 
 
 def warm_up(algo: str) -> int:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import DbOption, user_errors
+from cli.common import DbOption, PresetOption, user_errors
 from cli.console import console
 
 config_app = typer.Typer(help="Show or check a config.", no_args_is_help=True)
@@ -17,7 +17,7 @@ db_app = typer.Typer(help="The database itself.", no_args_is_help=True)
 @config_app.command("show")
 def config_show(
     config: Annotated[Path | None, typer.Option("--config", help="A TOML config file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset")] = None,
+    preset: PresetOption = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="key=value overrides.")] = None,
 ) -> None:
     """Print the effective config (preset, then file, then --set) as TOML."""
@@ -34,7 +34,7 @@ def config_show(
 @config_app.command("validate")
 def config_validate(
     config: Annotated[Path, typer.Argument(help="A TOML config file.")],
-    preset: Annotated[str | None, typer.Option("--preset")] = None,
+    preset: PresetOption = None,
     set_: Annotated[
         list[str] | None,
         typer.Option("--set", help="Override a config field: key=value (repeatable), as launch."),

@@ -13,6 +13,7 @@ import typer
 from cli.console import errors
 from db.defaults import DB_ENV, DEFAULT_DB_URL
 from orchestrator.artifacts import DEFAULT_STORAGE, STORAGE_ENV, STORAGE_SUFFIX
+from orchestrator.preset_names import DEFAULT_PRESET, PRESETS
 from orchestrator.tracker_names import TRACKER_NAMES
 
 BAD_INPUT = 2
@@ -44,6 +45,13 @@ StorageOption = Annotated[
         help=f"Artifact folder; default: the database's own, X{STORAGE_SUFFIX} beside a SQLite "
         f"file X.db (./{DEFAULT_STORAGE} for ./minsub.db), ./HOST-PORT-DATABASE{STORAGE_SUFFIX} "
         "for a server",
+    ),
+]
+PresetOption = Annotated[
+    str | None,
+    typer.Option(
+        "--preset",
+        help=" | ".join(f"{p} (default)" if p == DEFAULT_PRESET else p for p in PRESETS),
     ),
 ]
 WorkersOption = Annotated[

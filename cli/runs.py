@@ -19,6 +19,7 @@ from cli.common import (
     STORAGE_FAILED,
     AddressOption,
     DbOption,
+    PresetOption,
     StorageOption,
     TrackerOption,
     WorkersOption,
@@ -210,9 +211,7 @@ def _pictures(engine: Engine, run: TrackedRun) -> list[Path]:
 
 def launch(
     config: Annotated[Path | None, typer.Option("--config", help="A TOML config file.")] = None,
-    preset: Annotated[
-        str | None, typer.Option("--preset", help="smoke | quick (default) | paper")
-    ] = None,
+    preset: PresetOption = None,
     workers: WorkersOption = 2,
     address: AddressOption = None,
     db: DbOption = None,

@@ -17,11 +17,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from minsub_core import MinSubParams
 from orchestrator.evidence import SelectionRule
+from orchestrator.preset_names import PRESETS
 from orchestrator.seeding import eval_seeds, report_seeds
 from orchestrator.tracker_names import TrackerName
-
-PRESETS = ("smoke", "quick", "td3", "paper")
-DEFAULT_PRESET = "quick"
 
 
 class ConfigError(ValueError):

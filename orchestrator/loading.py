@@ -15,13 +15,13 @@ from typing import Any
 from pydantic import ValidationError
 
 from orchestrator.config import (
-    DEFAULT_PRESET,
     ConfigError,
     ExperimentConfig,
     deep_merge,
     preset_dict,
     resolved_features,
 )
+from orchestrator.preset_names import DEFAULT_PRESET
 
 
 def nest_dotted(dotted: dict[str, Any]) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.utils import LinearSchedule
 from torch import nn
 
-from workers.learners import ALGORITHMS, LEARNERS
+from workers.learners import ALGORITHMS, BY_NAME
 
 EXTRA_KEYS = frozenset({"policy", "n_envs", "normalize"})
 NOISE_KEYS = frozenset({"noise_type", "noise_std"})
@@ -214,8 +214,7 @@ def allowed_keys(algo: str) -> frozenset[str]:
     an off-policy learner, `NOISE_KEYS` (read once: every spec checks its overrides, and
     `inspect.signature` is slow: docs/BENCHMARKS.md)."""
     params = inspect.signature(ALGORITHMS[algo].__init__).parameters
-    [learner] = [learner for learner in LEARNERS if learner.name == algo]
-    noise = NOISE_KEYS if learner.off_policy else frozenset()
+    noise = NOISE_KEYS if BY_NAME[algo].off_policy else frozenset()
     return frozenset(params) - _RESERVED | EXTRA_KEYS | noise
 
 

@@ -44,5 +44,9 @@ LEARNERS: tuple[Learner, ...] = (
     Learner("tqc", TQC, off_policy=True, policy_module="sb3_contrib.tqc"),
 )
 
+BY_NAME: dict[str, Learner] = {learner.name: learner for learner in LEARNERS}
+"""Name -> learner."""
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {learner.name: learner.cls for learner in LEARNERS}
 """Name -> class, for every learner."""
+OFF_POLICY: tuple[str, ...] = tuple(learner.name for learner in LEARNERS if learner.off_policy)
+"""The off-policy learners' names, in `LEARNERS`' order."""

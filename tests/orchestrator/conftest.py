@@ -1,6 +1,6 @@
 """Fixtures of the modules that kill, fail or interrupt a real `minsub-orch` run and compare it
 with an uninterrupted one (`test_resume.py`, `test_faults.py`): the run they all make is
-`RUN_TO_BREAK`, two iterations of the tiny config."""
+the `run_to_break` fixture, two iterations of the tiny config."""
 
 from __future__ import annotations
 

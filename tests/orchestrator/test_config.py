@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.config import PRESETS, ConfigError, ExperimentConfig, config_to_toml
+from orchestrator.config import ConfigError, ExperimentConfig, config_to_toml
 from orchestrator.loading import build_config, check_hyperparams
+from orchestrator.preset_names import PRESETS
 from orchestrator.seeding import derive_seed, eval_seeds
 
 

@@ -9,7 +9,7 @@ import torch
 from torch.nn import functional as F
 
 from workers.batched import BatchedPolicy, RowExactLinear, batched_width, row_exact_linear
-from workers.learners import LEARNERS
+from workers.learners import OFF_POLICY
 from workers.model_bytes import load_model
 from workers.training import TrainSpec, evaluate, train
 
@@ -56,7 +56,7 @@ def test_a_plain_batched_linear_would_round_otherwise() -> None:
     # seconds.
     params=[
         "ppo",
-        *(pytest.param(x.name, marks=pytest.mark.slow) for x in LEARNERS if x.off_policy),
+        *(pytest.param(name, marks=pytest.mark.slow) for name in OFF_POLICY),
     ],
 )
 def cursor_model(request: pytest.FixtureRequest) -> bytes:

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from workers.hyperparams import DEFAULTS
-from workers.learners import LEARNERS
+from workers.learners import BY_NAME, OFF_POLICY
 from workers.specs import TrainSpec
 from workers.training import build_model
 
@@ -38,13 +38,13 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("env_id", ZOO_ENVS)
-@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS])
+@pytest.mark.parametrize("algo", list(BY_NAME))
 def test_the_defaults_are_the_installed_zoos_entries(algo: str, env_id: str) -> None:
     assert DEFAULTS[env_id][algo] == zoo_entry(algo, env_id)
 
 
 @pytest.mark.parametrize("env_id", ZOO_ENVS)
-@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS if learner.off_policy])
+@pytest.mark.parametrize("algo", OFF_POLICY)
 def test_sb3_builds_the_off_policy_defaults_as_the_zoo_wrote_them(algo: str, env_id: str) -> None:
     """What SB3 made of them: one gradient step per env step for TD3 (not one per episode, as an
     older zoo had), and SAC's and TQC's gSDE with `use_expln` on BipedalWalker-v3."""

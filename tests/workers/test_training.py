@@ -16,7 +16,7 @@ import torch
 
 from tests.extra_env import WIDE_CURSOR, register_wide_cursor
 from workers.envs import adapter_for
-from workers.learners import LEARNERS
+from workers.learners import BY_NAME, OFF_POLICY
 from workers.model_bytes import load_model, read_meta
 from workers.training import (
     EpisodeRecord,
@@ -140,7 +140,7 @@ def test_warm_start_rejects_another_network(parent: TrainOutput) -> None:
 
 
 @pytest.mark.slow  # real off-policy trainings
-@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS if learner.off_policy])
+@pytest.mark.parametrize("algo", OFF_POLICY)
 def test_off_policy_algorithms_end_to_end(algo: str) -> None:
     spec = _spec(algo=algo, timesteps=300, hyperparams={"learning_starts": 100})
     out = train(spec)
@@ -254,7 +254,7 @@ def test_bad_job_specs(kwargs: dict[str, Any], field: str) -> None:
         JobSpec(**args)
 
 
-@pytest.mark.parametrize("algo", [learner.name for learner in LEARNERS])
+@pytest.mark.parametrize("algo", list(BY_NAME))
 def test_torch_threads_are_pinned_then_restored(algo: str) -> None:
     """One torch thread per training, whichever the learner (one Ray task = one CPU; two threads
     made SAC ten times slower on a busy machine), and the caller's count back afterwards."""
