@@ -46,6 +46,7 @@ from orchestrator.evidence import (
     Evidence,
     Reference,
     confident_dominance,
+    confidently_worse,
     contest,
 )
 
@@ -312,9 +313,10 @@ def gather_evidence(
     """Whether iteration t can be decided on what is stored, and on which episodes
     (ALGORITHM.md 7.2): the learner contest (`learner_contest`); then, under sequential
     selection, more rounds for the chosen one while its gamma is 1 on the means but not at the
-    confidence (the stop rule's evidence), up to `max_episodes`; then the incumbent best-so-far
-    topped up to as many episodes as the chosen one is judged on, so that the two are compared
-    on the same paired seeds. Each step reads only stored prefixes `[0, n)`."""
+    confidence (the stop rule's evidence), up to `max_episodes`; then best-so-far as a contest
+    of the chosen one and the incumbent on the same paired seeds, from as many episodes as the
+    chosen one is judged on, with rounds for both until their comparison is confident
+    (`_comparison_settled`) or the last look. Each step reads only stored prefixes `[0, n)`."""
     decided = learner_contest(inputs, config, params)
     if decided.needed is not None:
         wanted = {
@@ -334,9 +336,43 @@ def gather_evidence(
         if _gamma_settled(inputs, config, params, chosen.episodes[:n]):
             break
     incumbent, episodes = inputs.incumbent, inputs.incumbent_episodes
-    if incumbent is not None and episodes is not None and len(episodes) < judged:
-        return Evidence(decided, judged, {incumbent.model_id: (len(episodes), judged)})
+    if incumbent is None or episodes is None:
+        return Evidence(decided, judged)
+    demos = _rows_of(inputs, inputs.members, config)
+    for n in (n for n in rule.looks() if n >= judged):
+        have = ((chosen.model_id, chosen.episodes), (incumbent.model_id, episodes))
+        if missing := {model: (len(e), n) for model, e in have if len(e) < n}:
+            return Evidence(decided, judged, missing)
+        judged = n
+        if _comparison_settled(inputs, config, params, demos, chosen.episodes[:n], episodes[:n]):
+            break
     return Evidence(decided, judged)
+
+
+def _comparison_settled(
+    inputs: UpdateInputs,
+    config: ExperimentConfig,
+    params: MinSubParams,
+    demos: FloatArray,
+    challenger: FloatArray,
+    incumbent: FloatArray,
+) -> bool:
+    """Best-so-far's comparison on these paired episodes `(n, K)` is confident: the two gammas
+    at the confidence differ (each already counts only margins that hold at it), or one J at
+    alpha_t against D_t is `confidently_worse` than the other at the rule's error for one
+    comparison per look. Otherwise more rounds could turn it."""
+    gammas = {_scored(inputs, config, params, demos, e)[0] for e in (challenger, incumbent)}
+    if len(gammas) == 2:
+        return True
+
+    def statistic(f: FloatArray) -> float:
+        return subdominance(f, demos, inputs.alphas, lam=params.lam)
+
+    error = config.selection_rule().test_error(1)
+    return any(
+        confidently_worse(worse, better, statistic, error=error)
+        for worse, better in ((challenger, incumbent), (incumbent, challenger))
+    )
 
 
 def _gamma_settled(

@@ -87,6 +87,24 @@ def jackknife_error(
     return float(np.sqrt((n - 1) / n * np.sum((left_out - left_out.mean()) ** 2)))
 
 
+def confidently_worse(
+    model: FloatArray,
+    leader: FloatArray,
+    statistic: Callable[[FloatArray], float],
+    *,
+    error: float,
+) -> bool:
+    """Whether `model` is worse than `leader` at level 1 - `error`, on their paired rows
+    `(n, K)`: `statistic(mean(model)) - statistic(mean(leader))` (lower is better) exceeds zero
+    by the one-sided Student t quantile of `error` (n - 1 degrees of freedom) times its jackknife
+    standard error (`jackknife_error`). Never with n < 2: one episode has no spread to test."""
+    n = len(model)
+    if n < 2:
+        return False
+    gap = statistic(model.mean(axis=0)) - statistic(leader.mean(axis=0))
+    return gap > _t_quantile(1.0 - error, n - 1) * jackknife_error(model, leader, statistic)
+
+
 @dataclass(frozen=True)
 class Contest:
     """Where a contest among models stands after replaying its rounds on the stored episodes."""
@@ -119,9 +137,8 @@ def contest(
 
     At each look n of `rule.looks()` that every contender has the episodes for, the leader is
     `choose(means, contenders)` (an index into `contenders`; `means` `(C, K)` over rows
-    `[0, n)`), and a contender i leaves when `statistic(mean_i) - statistic(mean_leader)` (lower
-    is better) exceeds zero by the one-sided Student t quantile of `rule.test_error` times its
-    jackknife standard error (`jackknife_error`, n - 1 degrees of freedom). It is decided when
+    `[0, n)`), and a contender leaves when it is `confidently_worse` than the leader at the
+    error `rule.test_error` (a Bonferroni share for each rival at each look). It is decided when
     one contender is left or the last look is made; otherwise the contenders need the next
     look's episodes.
 
@@ -143,14 +160,8 @@ def contest(
         leader = contenders[choose(means, contenders)]
         if n == looks[-1]:
             return Contest(leader, tuple(contenders), n, None, left_at)
-        if n < 2:
-            continue  # one episode has no spread to test
-        quantile = _t_quantile(1.0 - error, n - 1)
-        best = statistic(episodes[leader][:n].mean(axis=0))
         for i in [c for c in contenders if c != leader]:
-            gap = statistic(episodes[i][:n].mean(axis=0)) - best
-            spread = jackknife_error(episodes[i][:n], episodes[leader][:n], statistic)
-            if gap > quantile * spread:
+            if confidently_worse(episodes[i][:n], episodes[leader][:n], statistic, error=error):
                 contenders.remove(i)
                 left_at[i] = n
         if len(contenders) == 1:
