@@ -22,6 +22,10 @@ STORAGE_FAILED = 75
 """The exit code when what a command stores in fails under it: the database (a server gone, disk
 full, locked past the busy timeout) or a file it writes (a full disk). What it stored is kept,
 and the same command (for a run: `resume`) goes on once it works (sysexits' EX_TEMPFAIL)."""
+RAY_LOST = 69
+"""The exit code when `launch` or `resume` loses its own Ray (the raylet died under it): the run
+is left interrupted, its finished trainings stored, and `resume` continues it (sysexits'
+EX_UNAVAILABLE)."""
 DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 """The errnos of a full disk and of a full quota."""
 

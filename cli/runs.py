@@ -16,6 +16,7 @@ import typer
 
 from cli.common import (
     DISK_FULL,
+    RAY_LOST,
     STORAGE_FAILED,
     AddressOption,
     DbOption,
@@ -110,6 +111,7 @@ def _drive(
 
     from cli.console import RichProgress
     from orchestrator.artifacts import ArtifactWriteError, storage_root
+    from orchestrator.cluster import RayLostError
     from orchestrator.coordinator import Coordinator
     from orchestrator.dispatcher import RayDispatcher
     from orchestrator.tracking import Tracked, TrackedRun, check_trackers, open_trackers
@@ -144,6 +146,12 @@ def _drive(
             f"run {run_id} stopped: {what}; {kept} kept: once {when} again, continue with "
             f"`{_resume_command(run_id, db, storage)}`",
             code=STORAGE_FAILED,
+        )
+    except RayLostError as err:
+        fail(
+            f"run {run_id} interrupted: this machine's Ray stopped ({err}); finished trainings "
+            f"are stored: continue with `{_resume_command(run_id, db, storage)}`",
+            code=RAY_LOST,
         )
     _print_end(engine, run_id, state)
 

@@ -11,6 +11,11 @@ class ClusterUnreachableError(ConnectionError):
     """Nothing listens at the Ray address a user gave."""
 
 
+class RayLostError(ConnectionError):
+    """The coordinator's own Ray node (its raylet) died: no task can run or report until a new
+    Ray starts, so the run is interrupted, not failed, and no job attempt is spent on it."""
+
+
 def check_address(address: str, *, timeout: float = 3.0) -> None:
     """Fail fast, with a clear message, when nothing listens at a Ray address."""
     if address in ("auto", "local") or address.startswith("ray://"):

@@ -31,6 +31,7 @@ from db.states import IterationState, JobKind, JobState, RunState
 from db.values import Member
 from orchestrator.artifacts import run_folder
 from orchestrator.artifacts import storage_root as default_storage_root
+from orchestrator.cluster import RayLostError
 from orchestrator.config import ExperimentConfig, resolved_features
 from orchestrator.decisions import (
     UpdateInputs,
@@ -216,7 +217,10 @@ class Coordinator:
                     else:
                         self._finish_run(session)
         except KeyboardInterrupt:
-            self._interrupt()
+            self._interrupt("interrupted (Ctrl-C); resubmitted on resume")
+            raise
+        except RayLostError as lost:
+            self._interrupt(f"this machine's Ray stopped ({lost}); resubmitted on resume")
             raise
         finally:
             with session_scope(self.engine) as session:
@@ -274,13 +278,12 @@ class Coordinator:
                 repo.heartbeat(session, self.run_id, self.owner)
             self._last_heartbeat = time.monotonic()
 
-    def _interrupt(self) -> None:
-        """Ctrl-C: stop the tasks, leave every unfinished job pending for `resume`."""
+    def _interrupt(self, error: str) -> None:
+        """Ctrl-C, or Ray lost: stop the tasks, leave every unfinished job pending for `resume`
+        (`error` says why, on each)."""
         keys = self._dispatcher.cancel_all()
         with session_scope(self.engine) as session:
-            lifecycle.reopen_running_jobs(
-                session, self.run_id, error="interrupted (Ctrl-C); resubmitted on resume"
-            )
+            lifecycle.reopen_running_jobs(session, self.run_id, error=error)
             run = repo.get_run(session, self.run_id)
             if run.state.is_active():
                 lifecycle.set_run_state(run, RunState.INTERRUPTED, message=run.message)

@@ -11,6 +11,7 @@ here and, for sweeps (one Tune trial per run), in `orchestrator.sweep`; nowhere 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -21,7 +22,7 @@ from typing import Any, Protocol
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from orchestrator.cluster import check_address
+from orchestrator.cluster import RayLostError, check_address
 from workers.logtail import LogTail
 from workers.outcome import JobResult, TaskOutcome
 from workers.specs import JobSpec
@@ -105,9 +106,12 @@ class ProgressBoard:
 
 
 def _outcome(ref: ray.ObjectRef, key: int) -> TaskOutcome:
-    """One task's outcome, or the error of its process or node dying for good."""
+    """One task's outcome, or the error of its process or node dying for good; `RayLostError`
+    when this process's own raylet died (every task would fail alike, and at once)."""
     try:
         outcome: TaskOutcome = ray.get(ref)
+    except ray.exceptions.LocalRayletDiedError as exc:
+        raise RayLostError(f"{type(exc).__name__}: {exc}") from exc
     except ray.exceptions.RayError as exc:
         now = time.time()
         return TaskOutcome(key, None, f"{type(exc).__name__}: {exc}", str(exc), "", None, now, now)
@@ -220,6 +224,8 @@ class RayDispatcher:
     def cancel_all(self) -> Sequence[int]:
         keys = list(self._refs.values())
         for ref in self._refs:
-            ray.cancel(ref, force=True)
+            # Its Ray may be gone (`RayLostError`): then nothing runs to cancel.
+            with contextlib.suppress(ray.exceptions.RayError):
+                ray.cancel(ref, force=True)
         self._refs.clear()
         return keys

@@ -15,15 +15,17 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
+from cli.common import RAY_LOST
 from cli.console import errors
 from db.engine import make_engine
 from db.schema import upgrade
 from orchestrator.artifacts import default_storage, storage_root
+from orchestrator.cluster import RayLostError
 from orchestrator.config import config_to_toml
 from orchestrator.coordinator import create_run
 from tests.orchestrator.scripted import ScriptedDispatcher
 from tests.orchestrator.test_tracking import costs, report_costs
-from tests.support import drive_inline, tiny_config
+from tests.support import drive_inline, final_state, tiny_config
 
 runner = CliRunner()
 CONFIG = tiny_config(iterations=2)
@@ -122,6 +124,47 @@ def test_a_ctrl_c_during_the_start_of_ray_is_held_until_ray_has_started(
     assert "stopping once Ray has started" in err and "minsub-orch resume 1 --db" in err
     assert signal.getsignal(signal.SIGINT) == before
     assert run_state(db) == "created"
+
+
+class RayDiesDispatcher(ScriptedDispatcher):
+    """Its Ray dies on the wait after the first candidate was submitted (as a killed raylet makes
+    every `ray.get` of the run's tasks fail at once)."""
+
+    def wait(self, timeout: float) -> Any:
+        if any(s.kind == "candidate" for s in self.submissions):
+            raise RayLostError("LocalRayletDiedError: The task's local raylet died.")
+        return super().wait(timeout)
+
+
+def test_a_lost_ray_interrupts_the_run_without_spending_attempts_and_resume_ends_it_alike(
+    tmp_path: Path, config_file: str, monkeypatch: pytest.MonkeyPatch, finished: str
+) -> None:
+    db = tmp_path / "minsub.db"
+    engine = make_engine(str(db))
+    monkeypatch.setattr(
+        "orchestrator.dispatcher.RayDispatcher",
+        lambda **_: RayDiesDispatcher(engine, costs, report=report_costs),
+    )
+    code, _, err = invoke("launch", "--config", config_file, "--db", str(db))
+    assert code == RAY_LOST, err
+    assert "run 1 interrupted: this machine's Ray stopped (LocalRayletDiedError" in err, err
+    assert f"continue with `minsub-orch resume 1 --db {db}`" in err and "Traceback" not in err
+    assert run_state(db) == "interrupted"
+    with sqlite3.connect(db) as conn:
+        open_jobs = conn.execute(
+            "SELECT kind, state, attempts, error FROM jobs WHERE state != 'done'"
+        ).fetchall()
+    assert {(kind, state) for kind, state, _, _ in open_jobs} == {
+        ("candidate", "pending"),
+        ("report", "pending"),
+    }
+    candidates = [(n, error) for kind, _, n, error in open_jobs if kind == "candidate"]
+    assert candidates and all("this machine's Ray stopped" in (e or "") for _, e in candidates)
+    assert all(n <= 1 for n, _ in candidates)  # the one attempt that was running, no failure
+    scripted_ray(monkeypatch, str(db))
+    code, out, err = invoke("resume", "1", "--db", str(db))
+    assert code == 0, out + err
+    assert final_state(f"sqlite:///{db}", 1) == final_state(finished, 1)
 
 
 # 2. --db naming a file that is not a database --------------------------------------------------

@@ -13,8 +13,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+import ray
 
-from orchestrator.dispatcher import RayDispatcher, init_ray
+from orchestrator.cluster import RayLostError
+from orchestrator.dispatcher import RayDispatcher, _outcome, init_ray
 from workers.outcome import JobResult, TaskOutcome
 from workers.rollout import EpisodeRecord
 from workers.specs import JobSpec, TrainSpec
@@ -101,3 +103,32 @@ def test_progress_comes_from_the_board_without_waiting_for_it(local_ray: None) -
     assert seen[7][:2] == (1, 2)
     while dispatcher.in_flight:
         dispatcher.wait(1.0)
+
+
+@pytest.mark.parametrize(
+    ("error", "lost"),
+    [
+        (ray.exceptions.LocalRayletDiedError(), True),
+        (ray.exceptions.WorkerCrashedError(), False),
+        (ray.exceptions.NodeDiedError("a worker node"), False),
+    ],
+    ids=["own raylet", "worker process", "other node"],
+)
+def test_only_the_loss_of_its_own_ray_stops_the_run_other_deaths_are_an_attempt(
+    monkeypatch: pytest.MonkeyPatch, error: Exception, lost: bool
+) -> None:
+    """A task whose worker or node died for good is one failed attempt (the coordinator retries
+    it); this process's own raylet dying is `RayLostError`, which interrupts the run: every
+    task would fail alike and at once, spending every job's attempts."""
+
+    def get(_: object) -> None:
+        raise error
+
+    monkeypatch.setattr(ray, "get", get)
+    if lost:
+        with pytest.raises(RayLostError, match="LocalRayletDiedError"):
+            _outcome(object(), 7)  # type: ignore[arg-type]
+    else:
+        outcome = _outcome(object(), 7)  # type: ignore[arg-type]
+        assert outcome.key == 7 and outcome.result is None
+        assert outcome.error is not None and type(error).__name__ in outcome.error
