@@ -90,8 +90,9 @@ def record_actions(loaded: LoadedModel, env_id: str, seeds: Sequence[int]) -> li
     return actions
 
 
-def replay(factory: Callable[[], gym.Env[Any, Any]], seeds: Sequence[int],
-           actions: list[list[Any]]) -> dict[str, float]:
+def replay(
+    factory: Callable[[], gym.Env[Any, Any]], seeds: Sequence[int], actions: list[list[Any]]
+) -> dict[str, float]:
     """CPU seconds to make, reset and step envs through the recorded actions."""
     spent = {"create": 0.0, "reset": 0.0, "step": 0.0}
     for seed, taken in zip(seeds, actions, strict=True):
@@ -110,8 +111,9 @@ def replay(factory: Callable[[], gym.Env[Any, Any]], seeds: Sequence[int],
     return spent
 
 
-def policy_seconds(act: Callable[[np.ndarray], np.ndarray], env_id: str, seeds: Sequence[int],
-                   side_by_side: bool) -> float:
+def policy_seconds(
+    act: Callable[[np.ndarray], np.ndarray], env_id: str, seeds: Sequence[int], side_by_side: bool
+) -> float:
     """CPU seconds inside the policy calls of one evaluation (the evaluator's loop, timed)."""
     spent = [0.0]
 
@@ -162,43 +164,57 @@ def bench_env(loaded: LoadedModel, env_id: str, seeds: list[int], repeats: int) 
     ]
     parts: dict[str, list[float]] = {}
     for r in range(repeats):
-        for name, run in variants[r % len(variants):] + variants[: r % len(variants)]:
+        for name, run in variants[r % len(variants) :] + variants[: r % len(variants)]:
             samples.setdefault(name, []).append(run())
         for key, value in replay(lambda: make(env_id), seeds, actions).items():
             parts.setdefault(key, []).append(value)
         parts.setdefault("policy sequential", []).append(
-            policy_seconds(one_row, env_id, seeds, side_by_side=False))
+            policy_seconds(one_row, env_id, seeds, side_by_side=False)
+        )
         parts.setdefault("policy side by side", []).append(
-            policy_seconds(batched, env_id, seeds, side_by_side=True))
+            policy_seconds(batched, env_id, seeds, side_by_side=True)
+        )
         if r == 0 and side_by_side() != sequential():
             sys.exit(f"{env_id}: the side-by-side episodes differ from the sequential ones")
     med = {k: statistics.median(v) for k, v in samples.items()}
     part = {k: statistics.median(v) for k, v in parts.items()}
-    return {"env_id": env_id, "steps": steps, "episodes": len(seeds), "median": med,
-            "parts": part, "exact": batched.exact,
-            "lengths": [len(a) for a in actions]}
+    return {
+        "env_id": env_id,
+        "steps": steps,
+        "episodes": len(seeds),
+        "median": med,
+        "parts": part,
+        "exact": batched.exact,
+        "lengths": [len(a) for a in actions],
+    }
 
 
 def print_report(res: dict[str, Any], repeats: int) -> None:
     steps, med, part = res["steps"], res["median"], res["parts"]
     raw = med["raw env"] / steps
-    print(f"\n{res['env_id']}: {res['episodes']} episodes, {steps} steps "
-          f"(lengths {min(res['lengths'])}..{max(res['lengths'])}), median of {repeats} repeats, "
-          f"batched policy exact: {res['exact']}")
+    print(
+        f"\n{res['env_id']}: {res['episodes']} episodes, {steps} steps "
+        f"(lengths {min(res['lengths'])}..{max(res['lengths'])}), median of {repeats} repeats, "
+        f"batched policy exact: {res['exact']}"
+    )
     print(f"{'variant':<14} {'ms/step':>8} {'x raw env':>9}")
     for name in ("raw env", "project env", "sequential", "side by side"):
         per = med[name] / steps
         print(f"{name:<14} {per * 1e3:>8.4f} {per / raw:>9.2f}")
     env_parts = {k: part[k] for k in ("create", "reset", "step")}
     print("where each evaluator's time goes (ms per step):")
-    for name, policy in (("sequential", part["policy sequential"]),
-                         ("side by side", part["policy side by side"])):
+    for name, policy in (
+        ("sequential", part["policy sequential"]),
+        ("side by side", part["policy side by side"]),
+    ):
         rest = med[name] - sum(env_parts.values()) - policy
         cells = [f"{k} {v / steps * 1e3:.4f}" for k, v in env_parts.items()]
         cells += [f"policy {policy / steps * 1e3:.4f}", f"loop {rest / steps * 1e3:.4f}"]
         print(f"  {name:<13} " + ", ".join(cells))
-    print(f"  components: project env step - raw env step = "
-          f"{(med['project env'] - med['raw env']) / steps * 1e3:.4f} ms/step")
+    print(
+        f"  components: project env step - raw env step = "
+        f"{(med['project env'] - med['raw env']) / steps * 1e3:.4f} ms/step"
+    )
 
 
 def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any]]) -> float:
@@ -209,8 +225,11 @@ def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any
         env.reset(seed=seed)
     step, live = 0, list(range(len(envs)))
     while live:
-        live = [i for i in live if step < len(actions[i]) and not any(
-            envs[i].step(actions[i][step])[2:4])]
+        live = [
+            i
+            for i in live
+            if step < len(actions[i]) and not any(envs[i].step(actions[i][step])[2:4])
+        ]
         step += 1
     spent = time.thread_time() - t
     for env in envs:
@@ -218,8 +237,9 @@ def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any
     return spent
 
 
-def bench_groups(loaded: LoadedModel, env_id: str, seeds: list[int], groups: list[int],
-                 repeats: int) -> None:
+def bench_groups(
+    loaded: LoadedModel, env_id: str, seeds: list[int], groups: list[int], repeats: int
+) -> None:
     actions = record_actions(loaded, env_id, seeds)
     steps = sum(len(a) for a in actions)
     policy = BatchedPolicy(loaded)
@@ -232,13 +252,12 @@ def bench_groups(loaded: LoadedModel, env_id: str, seeds: list[int], groups: lis
 
     variants: list[tuple[str, Callable[[], float]]] = [
         ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
-        ("replay, one after another",
-         lambda: replay(lambda: make(env_id), seeds, actions)["step"]),
+        ("replay, one after another", lambda: replay(lambda: make(env_id), seeds, actions)["step"]),
         ("replay, in turn", lambda: interleaved_replay(env_id, seeds, actions)),
     ] + [(f"side by side, groups of {g}", lambda g=g: grouped(g)) for g in groups]
     samples: dict[str, list[float]] = {}
     for r in range(repeats):
-        for name, run in variants[r % len(variants):] + variants[: r % len(variants)]:
+        for name, run in variants[r % len(variants) :] + variants[: r % len(variants)]:
             samples.setdefault(name, []).append(run())
     raw = statistics.median(samples["raw env"]) / steps
     print(f"\n{env_id}: {len(seeds)} episodes, {steps} steps, median of {repeats} repeats")
@@ -260,7 +279,8 @@ def check_stored(db: Path, run: int) -> int:
         checked = differ = 0
         for model_id, path in models:
             rows = conn.execute(
-                select(Episode).where(Episode.model_id == model_id).order_by(Episode.id)).all()
+                select(Episode).where(Episode.model_id == model_id).order_by(Episode.id)
+            ).all()
             if not rows:
                 continue
             policy = BatchedPolicy(load_model(Path(path).read_bytes()))
@@ -274,8 +294,15 @@ def check_stored(db: Path, run: int) -> int:
                 for ep, row in zip(got, unique.values(), strict=True):
                     checked += 1
                     costs = row.costs if isinstance(row.costs, dict) else json.loads(row.costs)
-                    want = EpisodeRecord(env_id, row.seed, row.length, row.env_return, costs,
-                                         row.outcome, row.horizon)
+                    want = EpisodeRecord(
+                        env_id,
+                        row.seed,
+                        row.length,
+                        row.env_return,
+                        costs,
+                        row.outcome,
+                        row.horizon,
+                    )
                     if ep != want:
                         differ += 1
                         print(f"model {model_id} {env_id} seed {row.seed}: stored {want}, got {ep}")
@@ -304,8 +331,10 @@ def main() -> int:
         parser.error("give --model or --db")
     loaded = load_model(path.read_bytes())
     seeds = list(range(FIRST_SEED, FIRST_SEED + args.episodes))
-    print(f"model {path.name} ({loaded.algo}, {loaded.meta.get('timesteps')} timesteps), "
-          f"{platform.processor() or platform.machine()}, python {platform.python_version()}")
+    print(
+        f"model {path.name} ({loaded.algo}, {loaded.meta.get('timesteps')} timesteps), "
+        f"{platform.processor() or platform.machine()}, python {platform.python_version()}"
+    )
     for env_id in args.env_ids:
         if args.groups:
             sizes = [int(g) for g in args.groups.split(",")]

@@ -45,8 +45,13 @@ def episodes(spec: str, setting: str) -> list[list[float]]:
         if setting != "unset":
             env["MKL_CBWR"] = setting
     done = subprocess.run(
-        [sys.executable, "-c", CHILD], input=spec, cwd=ROOT, env=env,
-        capture_output=True, text=True, check=True,
+        [sys.executable, "-c", CHILD],
+        input=spec,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     found: list[list[float]] = json.loads(done.stdout.strip().splitlines()[-1])
     return found

@@ -75,8 +75,19 @@ def resolve() -> dict[str, str]:
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         subprocess.run(
-            [sys.executable, "-m", "pip", "install", "--quiet", "--dry-run", "--ignore-installed",
-             "--report", str(report), TORCH, f"{ROOT}[{extras}]"],
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--dry-run",
+                "--ignore-installed",
+                "--report",
+                str(report),
+                TORCH,
+                f"{ROOT}[{extras}]",
+            ],
             check=True,
         )
         installed = json.loads(report.read_text())["install"]
@@ -159,8 +170,9 @@ def main() -> int:
         print(f"wrote {LOCK.relative_to(ROOT)}; run the tests on it before committing")
         return 0
     extras = {canonicalize_name(e) for e in args.extras.split(",") if e}
-    unknown = extras - {canonicalize_name(e) for e in pyproject()["project"].get(
-        "optional-dependencies", {})}
+    unknown = extras - {
+        canonicalize_name(e) for e in pyproject()["project"].get("optional-dependencies", {})
+    }
     if unknown:
         parser.error(f"no such extra in pyproject.toml: {', '.join(sorted(unknown))}")
     found = problems(read_lock(), extras)
@@ -170,8 +182,10 @@ def main() -> int:
         print("lock: refresh it with `python scripts/lock.py`", file=sys.stderr)
         return 1
     closure, _ = installed_closure(extras)
-    print(f"lock: {LOCK.name} matches pyproject.toml, and the {len(closure)} packages the"
-          f" project needs here are at their locked versions")
+    print(
+        f"lock: {LOCK.name} matches pyproject.toml, and the {len(closure)} packages the"
+        f" project needs here are at their locked versions"
+    )
     return 0
 
 

@@ -192,9 +192,7 @@ class BatchedPolicy:
         with torch.inference_mode():  # no autograd state at all (predict: no_grad; same bits)
             if isinstance(policy, ActorCriticPolicy) and self._mean_only:
                 # As ActorCriticPolicy.get_distribution does it.
-                features = BasePolicy.extract_features(
-                    policy, tensor, policy.pi_features_extractor
-                )
+                features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
                 actions = policy.action_net(policy.mlp_extractor.forward_actor(features))
             else:
                 actions = policy._predict(tensor, deterministic=True)

@@ -69,9 +69,7 @@ def test_a_resume_on_another_numeric_path_warns_in_one_line(db_url: str, tmp_pat
     ]
 
 
-def test_reusing_trainings_of_a_run_on_another_path_warns_once(
-    db_url: str, tmp_path: Path
-) -> None:
+def test_reusing_trainings_of_a_run_on_another_path_warns_once(db_url: str, tmp_path: Path) -> None:
     config = tiny_config(iterations=1)
     first, _ = drive_inline(db_url, config, tmp_path / "runs")
     # Its keys are this run's (the same pin), its CPU another: an ARM machine's.
