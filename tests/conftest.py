@@ -17,13 +17,14 @@ import pytest
 # The numeric pin (workers.numerics) before any test loads torch, as `minsub-orch` does.
 import workers  # noqa: F401
 
-LONG_POLE = "tests/test_readme.py"
-"""The file of the suite's longest test (the README walkthrough, 3 to 6 minutes on 2 cores)."""
+LONG_POLES = ("tests/test_readme.py", "tests/test_readme_configuration.py")
+"""The files of the suite's longest work: the README's commands, in two halves (together 3 to 6
+minutes on 2 cores), one for each process to start with."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Longest work first, so that the other worker's shorter tests fill in around it: the README
-    walkthrough's file, then the files with slow tests, then the rest, each file's tests in their
+    """Longest work first, so that shorter tests fill in around it: the README's two files, then
+    the files with slow tests, then the rest, each file's tests in their
     own order. pytest-xdist hands out whole files in this order (`--dist loadfile` with
     `--no-loadscope-reorder`, the project's addopts); its default order, the files with the most
     tests first, left the walkthrough to the end, alone on one worker while the other idled."""
@@ -32,7 +33,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         files.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
 
     def rank(name: str) -> int:
-        if name == LONG_POLE:
+        if name in LONG_POLES:
             return 0
         return 1 if any(item.get_closest_marker("slow") for item in files[name]) else 2
 

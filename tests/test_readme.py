@@ -1,7 +1,8 @@
-"""Every command the README shows is run, in order, in a fresh folder, and must succeed.
+"""Every command the README shows is run, in order, in a fresh folder, and must succeed: the first
+run's walkthrough here, the commands after it in `tests/test_readme_configuration.py`.
 
 The README's first command (install, then `launch --workers 2` on the 20-minute quick preset) is
-what CI's install step and docs/RESULTS.md cover; it is the one command skipped here.
+what CI's install step and docs/RESULTS.md cover; it is the one command skipped.
 """
 
 from __future__ import annotations
@@ -61,28 +62,39 @@ def test_the_readme_offers_the_smoke_run_right_under_the_setup() -> None:
     assert "minsub-orch launch --preset smoke --workers 2" in " ".join(after_setup.split())
 
 
-@pytest.mark.slow
-def test_every_readme_command_runs(tmp_path: Path, ray_cluster: str) -> None:
-    """On the test session's Ray cluster (`$RAY_ADDRESS`, as on a cluster's head node): Ray's
-    start is not what these commands show, and `tests/cli/test_cli.py` launches one of its own."""
-    from tests.orchestrator.test_presets import check_the_smoke_run
+def readme_parts() -> tuple[list[str], list[str]]:
+    """The README's commands before the quick preset's launch (a first run, walked through) and
+    after it (configuration, trackers, demonstrators: each in a database of its own), which
+    `tests/test_readme_configuration.py` runs beside this file's (the suite's longest work)."""
+    commands = readme_commands()
+    at = commands.index(QUICK_LAUNCH)
+    return commands[:at], commands[at + 1 :]
 
+
+def run_commands(commands: list[str], cwd: Path, ray_cluster: str) -> None:
+    """Each command in a shell in `cwd`, in order, on the test session's Ray cluster
+    (`$RAY_ADDRESS`, as on a cluster's head node: Ray's start is not what these commands show,
+    and `tests/cli/test_cli.py` launches one of its own); each must succeed."""
     env = os.environ | {
         "RAY_USAGE_STATS_ENABLED": "0",
         "COLUMNS": "200",
         "RAY_ADDRESS": ray_cluster,
     }
-    ran = []
-    for command in readme_commands():
-        if command == QUICK_LAUNCH:
-            continue
+    for command in commands:
         done = subprocess.run(
-            command, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+            command, shell=True, cwd=cwd, env=env, capture_output=True, text=True, timeout=600
         )
         assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
-        ran.append(command)
+
+
+@pytest.mark.slow
+def test_the_first_run_walkthrough_runs(tmp_path: Path, ray_cluster: str) -> None:
+    from tests.orchestrator.test_presets import check_the_smoke_run
+
+    walkthrough, _ = readme_parts()
+    assert len(walkthrough) >= 12
+    assert walkthrough[0] == "minsub-orch launch --preset smoke --workers 2"
+    run_commands(walkthrough, tmp_path, ray_cluster)
     assert (tmp_path / "run1.png").stat().st_size > 10_000
     assert (tmp_path / "cursor.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
-    assert len(ran) >= 12
-    assert ran[0] == "minsub-orch launch --preset smoke --workers 2"
     check_the_smoke_run(f"sqlite:///{tmp_path / 'minsub.db'}", 1)
