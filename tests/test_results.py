@@ -11,10 +11,11 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from db.engine import make_readonly_engine
-from db.models import Run
+from db.models import Job, Run
 from orchestrator.features import FeatureStore
 from orchestrator.recording import held_out_result
 
@@ -72,3 +73,30 @@ def test_the_figures_are_drawn(numbers: dict, tmp_path: Path) -> None:
         "results_variance.png",
     ]
     assert all(p.stat().st_size > 10_000 for p in written)
+
+
+SINGLE_RUNS = {
+    # database: (preset, learner, result iteration, held-out gamma, return, round jobs)
+    "quick-sequential.db": ("quick", "ppo", 4, 0.75, 291.0, 63),
+}
+"""The single runs docs/RESULTS.md and the README quote, each a `db export` of its own database."""
+
+
+@pytest.mark.parametrize("name", SINGLE_RUNS)
+def test_a_committed_single_run_holds_what_the_docs_quote(name: str) -> None:
+    from orchestrator.summaries import run_status
+
+    preset, algo, iteration, gamma, ret, rounds = SINGLE_RUNS[name]
+    engine = make_readonly_engine(str(REPO / "results" / name))
+    with Session(engine) as session:
+        status = run_status(session, 1)
+        jobs = list(session.scalars(select(Job).where(Job.run_id == 1)))
+    assert (status["name"], status["state"]) == (preset, "done")
+    assert {j.spec["algo"] for j in jobs if j.kind == "candidate"} == {algo}
+    result = status["result"]
+    assert result["iteration"] == iteration and result["report_episodes"] == 100
+    assert (round(result["report_gamma"], 2), round(result["report_return_mean"], 1)) == (
+        gamma,
+        ret,
+    )
+    assert sum(j.kind == "selection" for j in jobs) == rounds
