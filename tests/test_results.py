@@ -78,6 +78,7 @@ def test_the_figures_are_drawn(numbers: dict, tmp_path: Path) -> None:
 SINGLE_RUNS = {
     # database: (preset, learner, result iteration, held-out gamma, return, round jobs)
     "quick-sequential.db": ("quick", "ppo", 4, 0.75, 291.0, 63),
+    "td3.db": ("td3", "td3", 2, 0.75, 289.1, 6),
 }
 """The single runs docs/RESULTS.md and the README quote, each a `db export` of its own database."""
 
