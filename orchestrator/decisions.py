@@ -17,7 +17,7 @@ Arrays are normalised features: a model's episodes `(M, K)`, D `(N, K)`, vectors
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -283,6 +283,17 @@ def _rows_of(
     return demonstration_matrix(inputs.member_features, members, mode=config.demonstrations)[0]
 
 
+def _j_at_alpha(
+    inputs: UpdateInputs, params: MinSubParams, demos: FloatArray
+) -> Callable[[FloatArray], float]:
+    """The contests' statistic: J of a mean feature vector `(K,)` at alpha_t against `demos`."""
+
+    def statistic(f: FloatArray) -> float:
+        return subdominance(f, demos, inputs.alphas, lam=params.lam)
+
+    return statistic
+
+
 def learner_contest(
     inputs: UpdateInputs, config: ExperimentConfig, params: MinSubParams
 ) -> Contest:
@@ -291,9 +302,7 @@ def learner_contest(
     the fixed rule, one look at the M episodes: the lowest J."""
     demos = _rows_of(inputs, inputs.members, config)
     seeds = [c.seed for c in inputs.candidates]
-
-    def statistic(f: FloatArray) -> float:
-        return subdominance(f, demos, inputs.alphas, lam=params.lam)
+    statistic = _j_at_alpha(inputs, params, demos)
 
     def choose(means: FloatArray, contenders: Sequence[int]) -> int:
         own = [seeds[i] for i in contenders]
@@ -364,10 +373,7 @@ def _comparison_settled(
     gammas = {_scored(inputs, config, params, demos, e)[0] for e in (challenger, incumbent)}
     if len(gammas) == 2:
         return True
-
-    def statistic(f: FloatArray) -> float:
-        return subdominance(f, demos, inputs.alphas, lam=params.lam)
-
+    statistic = _j_at_alpha(inputs, params, demos)
     error = config.selection_rule().test_error(1)
     return any(
         confidently_worse(worse, better, statistic, error=error)
