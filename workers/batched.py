@@ -16,13 +16,17 @@ so narrow layers are zero-padded; some, such as 64 -> 1 or 2, differ even then),
 batched form gives the 1-row bits is computed row by row.
 :class:`BatchedPolicy` then checks the whole policy once per model, on probe observations,
 against ``predict`` row by row (elementwise kernels can round a vector's tail otherwise); if any
-bit differs it falls back to ``predict`` per row. The probes are a check, not a proof: the tests
-compare whole episodes of both evaluators (CursorPointing, BipedalWalker, PPO with normalisation,
-TD3, SAC).
+bit differs it falls back to ``predict`` per row. For an MLP actor on flat observations (PPO's
+Gaussian mean, TD3's ``mu``) the forward pass is a chain of plain torch functions, no Module
+calls: in the side-by-side loop each call runs after the envs' steps have taken the cache, so
+what a call touches, more than what it computes, is its cost. The probes are a check, not a
+proof: the tests compare whole episodes of both evaluators (CursorPointing, BipedalWalker, PPO
+with normalisation, TD3, SAC).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from copy import deepcopy
 
 import numpy as np
@@ -31,6 +35,8 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.td3.policies import TD3Policy
 from torch.nn import functional as F
 
 from workers.model_bytes import LoadedModel
@@ -156,14 +162,61 @@ def _row_exact_copy(policy: BasePolicy) -> BasePolicy:
     return copy
 
 
+Layer = Callable[[torch.Tensor], torch.Tensor]
+
+_ACTIVATIONS: dict[type[torch.nn.Module], Layer] = {
+    torch.nn.Tanh: torch.tanh,  # what nn.Tanh.forward calls
+    torch.nn.ReLU: torch.relu,  # nn.ReLU.forward without inplace
+}
+
+
+def _layers(modules: Sequence[torch.nn.Module]) -> list[Layer] | None:
+    """`modules` (RowExactLinear and activations, in order) as plain functions, or None."""
+    layers: list[Layer] = []
+    for module in modules:
+        if isinstance(module, RowExactLinear):
+            layers.append(module.forward)
+        elif type(module) in _ACTIVATIONS:
+            layers.append(_ACTIVATIONS[type(module)])
+        else:
+            return None
+    return layers
+
+
+def _deterministic_chain(policy: BasePolicy) -> list[Layer] | None:
+    """The deterministic action of a flat-observation MLP policy as a chain of plain functions
+    (no Module calls, no distribution object), or None for any other policy.
+
+    A Gaussian actor-critic's deterministic action is its mean, ``action_net(policy_net(obs))``
+    (ActorCriticPolicy.get_distribution, then DiagGaussianDistribution.mode); TD3's is
+    ``mu(obs)`` (Actor.forward). A flatten extractor of a 2-D batch is the identity.
+    """
+    modules: list[torch.nn.Module]
+    if isinstance(policy, ActorCriticPolicy):
+        if not isinstance(policy.action_dist, DiagGaussianDistribution):
+            return None
+        extractor = policy.pi_features_extractor
+        modules = [*policy.mlp_extractor.policy_net, policy.action_net]
+    elif isinstance(policy, TD3Policy):
+        extractor = policy.actor.features_extractor
+        modules = list(policy.actor.mu)
+    else:
+        return None
+    if type(extractor) is not FlattenExtractor or len(policy.observation_space.shape or ()) != 1:
+        return None
+    return _layers(modules)
+
+
 class BatchedPolicy:
     """A loaded model's deterministic actions for a batch of (unnormalised) observations.
 
     ``policy(obs)`` with `obs` of shape ``(n, *observation_shape)`` returns the actions, shape
     ``(n, *action_shape)``: row i is ``loaded.act(obs[i])`` bit for bit (normalisation, the
-    policy's mean action, SB3's clipping or unscaling of a squashed action). It skips
+    policy's deterministic action, SB3's clipping or unscaling of a squashed action). It skips
     ``predict``'s per-call checks and conversions: the policy is put in eval mode once, and each
-    call is one normalisation, one tensor and one forward pass for the whole batch.
+    call is one normalisation, one tensor and one forward pass for the whole batch; an MLP
+    policy on flat observations (PPO's Gaussian actor, TD3's) runs as a chain of plain torch
+    functions, the rest through the policy's ``_predict``.
 
     Before first use it compares itself with ``loaded.act`` on probe observations; where any bit
     differs, :attr:`exact` is False and every call goes through ``loaded.act`` row by row.
@@ -173,30 +226,34 @@ class BatchedPolicy:
         self.loaded = loaded
         model: BaseAlgorithm = loaded.model
         self._policy = _row_exact_copy(model.policy)
-        # A Gaussian policy's deterministic action is its mean: read it off the actor network
-        # without building the distribution (torch validates its arguments on every call).
-        self._mean_only = isinstance(self._policy, ActorCriticPolicy) and isinstance(
-            self._policy.action_dist, DiagGaussianDistribution
-        )
+        self._chain = _deterministic_chain(self._policy)
+        self.plain = self._chain is not None
+        """Whether the forward pass is a chain of plain torch functions (PPO's Gaussian actor and
+        TD3's on flat observations), not the policy's ``_predict``."""
+        norm = loaded.norm
+        # NormStats.normalize_obs with its divisor computed once (the same arrays, the same bits).
+        self._norm = None
+        if norm is not None and norm.norm_obs:
+            self._norm = (norm.obs_mean, np.sqrt(norm.obs_var + norm.epsilon), norm.clip_obs)
         space = model.action_space
         self._box = space if isinstance(space, spaces.Box) else None
         self._action_shape: tuple[int, ...] = tuple(space.shape or ())
         self.exact = self._matches_predict()
 
     def _forward(self, obs: np.ndarray) -> np.ndarray:
-        norm = self.loaded.norm
-        x = obs if norm is None else norm.normalize_obs(obs)
+        if self._norm is not None:
+            mean, std, clip = self._norm
+            obs = np.clip((obs - mean) / std, -clip, clip)
         # predict's own conversion: a float32 tensor (SB3's preprocess_obs of a Box: .float()).
-        tensor = torch.as_tensor(np.asarray(x)).float()
-        policy = self._policy
+        tensor = torch.as_tensor(np.asarray(obs)).float()
         with torch.inference_mode():  # no autograd state at all (predict: no_grad; same bits)
-            if isinstance(policy, ActorCriticPolicy) and self._mean_only:
-                # As ActorCriticPolicy.get_distribution does it.
-                features = BasePolicy.extract_features(policy, tensor, policy.pi_features_extractor)
-                actions = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            if self._chain is not None:
+                for layer in self._chain:
+                    tensor = layer(tensor)
+                actions = tensor
             else:
-                actions = policy._predict(tensor, deterministic=True)
-        out = actions.cpu().numpy().reshape((-1, *self._action_shape))
+                actions = self._policy._predict(tensor, deterministic=True)
+        out = actions.numpy().reshape((-1, *self._action_shape))
         if self._box is not None:
             # BasePolicy.predict: unscale a squashed (tanh) action, clip any other.
             if self._policy.squash_output:

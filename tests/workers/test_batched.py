@@ -96,6 +96,28 @@ def test_a_policy_whose_batch_differs_from_predict_falls_back(
     assert _bits(torch.from_numpy(policy(obs))) == _bits(torch.from_numpy(expected))
 
 
+def test_mlp_actors_run_as_plain_functions_and_others_through_their_predict(
+    cursor_model: bytes,
+) -> None:
+    loaded = load_model(cursor_model)
+    assert BatchedPolicy(loaded).plain == (loaded.algo in ("ppo", "td3"))
+
+
+def test_a_policy_with_other_layers_goes_through_its_own_predict(cursor_model: bytes) -> None:
+    """An activation the plain chain does not know: the policy's own forward, the same episodes
+    (batched where that gives predict's bits; ELU's vector kernel can round otherwise, and then
+    the row-by-row fallback does)."""
+    loaded = load_model(cursor_model)
+    for module in list(loaded.model.policy.modules()):
+        for name, child in list(module.named_children()):
+            if type(child) in (torch.nn.Tanh, torch.nn.ReLU):
+                setattr(module, name, torch.nn.ELU())
+    policy = BatchedPolicy(loaded)
+    assert not policy.plain
+    seeds = list(range(40, 48))
+    assert evaluate(policy, CURSOR, seeds) == evaluate(loaded, CURSOR, seeds, side_by_side=False)
+
+
 @pytest.mark.slow
 def test_side_by_side_episodes_are_the_sequential_ones_on_bipedal_walker() -> None:
     """A PPO model with VecNormalize statistics, on both BipedalWalker envs."""
