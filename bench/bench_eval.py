@@ -25,6 +25,9 @@ first repeat also checks that the two evaluators give the same episodes.
 the recorded actions replayed on project envs one after another and all in turn (no policy):
 what running envs side by side costs in the cache, against the policy calls it saves.
 
+``--calls 1,5,20``: one policy call's CPU time on that many observations, in a tight loop (warm
+caches; the best of 3 x 2,000 calls): the policy's own cost, without the loop's cache effects.
+
 ``--check-stored``: re-evaluate every stored episode of the run's models with the side-by-side
 evaluator and compare it with the database, field for field (the stored jobs stay valid).
 """
@@ -37,7 +40,9 @@ import platform
 import statistics
 import sys
 import time
+import timeit
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -266,6 +271,20 @@ def bench_groups(
         print(f"  {name:<30} {per * 1e3:.4f} ms/step  {per / raw:.2f}x raw env")
 
 
+def bench_calls(loaded: LoadedModel, sizes: list[int]) -> None:
+    policy = BatchedPolicy(loaded)
+    space = loaded.model.observation_space
+    obs = np.random.default_rng(0).standard_normal((max(sizes), *tuple(space.shape or ())))
+    if loaded.norm is not None:
+        obs = loaded.norm.obs_mean + obs * np.sqrt(loaded.norm.obs_var)
+    obs = obs.astype(np.float32)
+    print(f"\none policy call (plain chain: {getattr(policy, 'plain', None)}), warm, best of 3:")
+    with single_thread():
+        for n in sizes:
+            best = min(timeit.repeat(partial(policy, obs[:n]), number=2000, repeat=3))
+            print(f"  {n:>3} observations  {best / 2000 * 1e6:.1f} us")
+
+
 def check_stored(db: Path, run: int) -> int:
     from sqlalchemy import select
 
@@ -320,6 +339,7 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--groups", help="comma-separated group sizes (see the docstring)")
+    parser.add_argument("--calls", help="comma-separated batch sizes (see the docstring)")
     parser.add_argument("--check-stored", action="store_true")
     args = parser.parse_args()
     if args.check_stored:
@@ -335,6 +355,9 @@ def main() -> int:
         f"model {path.name} ({loaded.algo}, {loaded.meta.get('timesteps')} timesteps), "
         f"{platform.processor() or platform.machine()}, python {platform.python_version()}"
     )
+    if args.calls:
+        bench_calls(loaded, [int(n) for n in args.calls.split(",")])
+        return 0
     for env_id in args.env_ids:
         if args.groups:
             sizes = [int(g) for g in args.groups.split(",")]
