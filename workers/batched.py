@@ -227,25 +227,22 @@ class BatchedPolicy:
         model: BaseAlgorithm = loaded.model
         self._policy = _row_exact_copy(model.policy)
         self._chain = _deterministic_chain(self._policy)
-        self.plain = self._chain is not None
-        """Whether the forward pass is a chain of plain torch functions (PPO's Gaussian actor and
-        TD3's on flat observations), not the policy's ``_predict``."""
-        norm = loaded.norm
-        # NormStats.normalize_obs with its divisor computed once (the same arrays, the same bits).
-        self._norm = None
-        if norm is not None and norm.norm_obs:
-            self._norm = (norm.obs_mean, np.sqrt(norm.obs_var + norm.epsilon), norm.clip_obs)
         space = model.action_space
         self._box = space if isinstance(space, spaces.Box) else None
         self._action_shape: tuple[int, ...] = tuple(space.shape or ())
         self.exact = self._matches_predict()
 
+    @property
+    def plain(self) -> bool:
+        """Whether the forward pass is a chain of plain torch functions (PPO's Gaussian actor and
+        TD3's on flat observations), not the policy's ``_predict``."""
+        return self._chain is not None
+
     def _forward(self, obs: np.ndarray) -> np.ndarray:
-        if self._norm is not None:
-            mean, std, clip = self._norm
-            obs = np.clip((obs - mean) / std, -clip, clip)
+        norm = self.loaded.norm
+        x = obs if norm is None else norm.normalize_obs(obs)
         # predict's own conversion: a float32 tensor (SB3's preprocess_obs of a Box: .float()).
-        tensor = torch.as_tensor(np.asarray(obs)).float()
+        tensor = torch.as_tensor(np.asarray(x)).float()
         with torch.inference_mode():  # no autograd state at all (predict: no_grad; same bits)
             if self._chain is not None:
                 for layer in self._chain:

@@ -31,6 +31,7 @@ import math
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -105,8 +106,13 @@ class NormStats:
         """VecNormalize.normalize_obs, with training off."""
         if not self.norm_obs:
             return obs
-        scaled = (obs - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon)
+        scaled = (obs - self.obs_mean) / self._obs_scale
         return np.clip(scaled, -self.clip_obs, self.clip_obs)
+
+    @cached_property
+    def _obs_scale(self) -> np.ndarray:
+        """``sqrt(obs_var + epsilon)``, once (an evaluation normalises every step's rows)."""
+        return np.sqrt(self.obs_var + self.epsilon)
 
     def to_json(self) -> dict[str, Any]:
         return {
