@@ -1,7 +1,8 @@
-"""The result campaign of docs/RESULTS.md: every run of questions 1 to 4, through launch/resume.
+"""The result campaigns of docs/RESULTS.md, every run through launch/resume.
 
-    python results/campaign.py --dir /work/campaign            # start, or continue after a stop
-    python results/campaign.py --dir /work/campaign --plan     # each step and its run's state
+    python results/campaign.py --dir /work/evidence            # start, or continue after a stop
+    python results/campaign.py --dir /work/evidence --plan     # each step and its run's state
+    python results/campaign.py --dir /work/campaign --campaign first   # the first campaign's plan
 
 Every step is one `minsub-orch` run in one database (`DIR/results.db`, artifacts in
 `DIR/storage`), named after the step. Running this again skips the steps whose run is done and
@@ -9,25 +10,38 @@ Every step is one `minsub-orch` run in one database (`DIR/results.db`, artifacts
 campaign of many hours goes on across sessions: the product's own promise, used for its result.
 The script only reads the database; the runs write it.
 
-The steps (all BipedalWalker-v3 with the quick preset's PPO settings, the BipedalWalkerHardcore-v3
-zero-shot evaluation, 20 held-out report episodes per iteration and 100 for each result):
+Every step is BipedalWalker-v3 with the BipedalWalkerHardcore-v3 zero-shot evaluation, 20
+held-out report episodes per iteration and 100 for each result. The steps of either campaign:
 
-- `minsub/seed=N` (N = 0..4): the quick preset, run seed N.
+- `minsub/seed=N`: the quick preset, run seed N.
 - `ppo/seed=N`: plain PPO as a degenerate run: one candidate per iteration under the env's own
   reward (w0 = 1, eta0 = 0), continuing the previous iteration's model (each iteration is a
   checkpoint of one training: constant learning rate and clip range, so chunks only reset the
   rollout envs), from scratch, no augmentation. Its budget is the `minsub/seed=N` run's total
   environment steps, pool included, in about 200,000-step checkpoints; its novice pool is the
-  MinSub run's (same seeds: the trainings are reused), so its gammas are against the same R.
-- `frozen/seed=N` (N = 0..2): control (a), MinSub with eta0 = 0 (w stays w0; the selection of
-  candidates by J, warm starts and best-so-far stay).
-- `final-weights/seed=N` (N = 0..2): control (b), the `ppo` chain under the `minsub/seed=N` run's
-  final weights (its last iteration's w_t+1), from scratch, on the same budget.
-- `expert/<name>`: three experts, PPO chains of 5 x 204,800 steps under different weights.
-- `experts/seed=N` (N = 0..2): the quick preset with the three experts as `sb3` demonstrators
-  (exported with `minsub-orch export --format sb3`) and no novices.
-- `minsub-s4/seed=N` (N = 0..2): question 5's S = 4 against S = 2, the quick preset with four
-  candidates per iteration instead of two.
+  MinSub run's (same seeds: the trainings are reused), so its gammas are against the same R, and
+  its result is picked over its checkpoints by the same rule as MinSub's learners.
+- `frozen/seed=N`: MinSub with eta0 = 0 (w stays w0; the selection of candidates by J, warm
+  starts and best-so-far stay).
+- `final-weights/seed=N`: the `ppo` chain under the `minsub/seed=N` run's final weights (its
+  last iteration's w_t+1), from scratch, on the same budget.
+- `expert/<name>`: three experts, PPO chains of 5 x 204,800 steps under different weights;
+  `experts/seed=N`: the quick preset with the three experts as `sb3` demonstrators (exported
+  with `minsub-orch export --format sb3`) and no novices.
+
+`--campaign first` (results/results.db, the fixed rule: every decision on 5 selection episodes):
+the steps above for seeds 0..4 (minsub, ppo) and 0..2 (frozen, final-weights, experts), and
+`minsub-s4/seed=N` (N = 0..2), the quick preset with four candidates per iteration.
+
+`--campaign evidence` (the default; issue 26: the quick preset as it is now, sequential
+selection): minsub and ppo for seeds 0..4, every `ppo` checkpoint on 100 report episodes (so
+that its last and its best checkpoint by selection return are reported beside the rule's pick);
+`iteration-0/seed=N` (N = 0..4), the quick preset stopped after iteration 0, whose trainings are
+the MinSub run's own (reused), so it costs only its evaluation: the iteration-0 learner alone;
+frozen and final-weights for seeds 0..2, then experts; `td3/seed=0`, the td3 preset, and
+`td3-plain/seed=0`, plain TD3 on that run's TD3 steps in checkpoints of its 100,000-step candidate
+(each continuing the last with a fresh replay buffer, as MinSub's TD3 iterations do); last,
+frozen and final-weights for seeds 3 and 4.
 
 Steps run in list order; a step starts when the runs it needs are done and enough of the
 `--slots` worker slots are free (one per training in flight), and no step jumps an earlier one
@@ -53,6 +67,7 @@ HARDCORE = "BipedalWalkerHardcore-v3"
 ROLLOUT = 8 * 256  # the quick preset's n_envs x n_steps: PPO trains in whole rollouts
 CHECKPOINT = 200_000
 EXPERT_STEPS = 5 * 204_800
+TD3_CHECKPOINT = 100_000  # the td3 preset's candidate_timesteps
 EXPERTS = {
     "default": {"progress": 1.0, "torque": 1.0, "fall": 1.0},
     "fast": {"progress": 2.0, "torque": 1.0, "fall": 1.0},
@@ -110,8 +125,9 @@ class Campaign:
         with self.engine.connect() as c:
             return c.execute(sa.text(sql), params).scalar_one()
 
-    def total_steps(self, name: str) -> int:
-        """A done run's environment steps: its trainings (pool and candidates), reused or not."""
+    def steps_by_kind(self, name: str) -> dict[str, int]:
+        """A done run's environment steps per job kind of its trainings (`pool_init`,
+        `candidate`, ...), reused or not."""
         run = self.run(name)
         assert run is not None
         steps = {
@@ -123,6 +139,11 @@ class Campaign:
             )
         }
         assert steps.get("pool_init") and steps.get("candidate"), (name, steps)
+        return steps
+
+    def total_steps(self, name: str) -> int:
+        """A done run's environment steps: its trainings (pool and candidates), reused or not."""
+        steps = self.steps_by_kind(name)
         return steps["pool_init"] + steps["candidate"]
 
     def final_weights(self, name: str) -> dict[str, float]:
@@ -148,21 +169,30 @@ class Campaign:
         )
 
 
-def chain(*, seed: int, w0: Mapping[str, float], total: int) -> Table:
-    """A degenerate run: one PPO training under fixed weights for `total` steps (rounded up to
-    whole rollouts), checkpointed every 150,000 to 300,000 steps, as near `CHECKPOINT` as an
-    exact split allows (else about `CHECKPOINT`, the total rounded up to it)."""
-    rollouts = math.ceil(total / ROLLOUT)
+def chain(
+    *,
+    seed: int,
+    w0: Mapping[str, float],
+    total: int,
+    rollout: int = ROLLOUT,
+    checkpoint: int = CHECKPOINT,
+    **more: Any,
+) -> Table:
+    """A degenerate run: one training under fixed weights for `total` steps (rounded up to whole
+    rollouts of `rollout` steps), checkpointed every 0.75 to 1.5 x `checkpoint` steps, as near
+    `checkpoint` as an exact split allows (else about `checkpoint`, the total rounded up to it).
+    `more` overrides the table's entries (the preset, the algorithm, the report episodes)."""
+    rollouts = math.ceil(total / rollout)
     exact = [
         k
         for k in range(1, rollouts + 1)
-        if rollouts % k == 0 and 150_000 <= rollouts // k * ROLLOUT <= 300_000
+        if rollouts % k == 0 and 0.75 * checkpoint <= rollouts // k * rollout <= 1.5 * checkpoint
     ]
     if exact:
-        checkpoints = min(exact, key=lambda k: abs(rollouts // k * ROLLOUT - CHECKPOINT))
+        checkpoints = min(exact, key=lambda k: abs(rollouts // k * rollout - checkpoint))
     else:
-        checkpoints = max(1, round(total / CHECKPOINT))
-    per = math.ceil(rollouts / checkpoints) * ROLLOUT
+        checkpoints = max(1, round(total / checkpoint))
+    per = math.ceil(rollouts / checkpoints) * rollout
     return {
         **COMMON,
         "seed": seed,
@@ -174,6 +204,7 @@ def chain(*, seed: int, w0: Mapping[str, float], total: int) -> Table:
         "augmentation": False,
         "patience": checkpoints,
         "minsub": {"eta0": 0.0, "w0": dict(w0)},
+        **more,
     }
 
 
@@ -181,9 +212,9 @@ def _minsub(seed: int, **more: Any) -> Callable[[Campaign], Table]:
     return lambda _c: {**COMMON, "seed": seed, **more}
 
 
-def _ppo(seed: int) -> Callable[[Campaign], Table]:
+def _ppo(seed: int, **more: Any) -> Callable[[Campaign], Table]:
     ones = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
-    return lambda c: chain(seed=seed, w0=ones, total=c.total_steps(f"minsub/seed={seed}"))
+    return lambda c: chain(seed=seed, w0=ones, total=c.total_steps(f"minsub/seed={seed}"), **more)
 
 
 def _final_weights(seed: int) -> Callable[[Campaign], Table]:
@@ -220,8 +251,28 @@ def _with_experts(seed: int) -> Callable[[Campaign], Table]:
     return config
 
 
-def steps() -> list[Step]:
-    """The campaign in priority order (module docstring)."""
+def _td3_chain(seed: int) -> Callable[[Campaign], Table]:
+    # Plain TD3 on the MinSub td3 run's TD3 steps (its candidates; its R is PPO novices), in
+    # checkpoints of the preset's candidate size, each continuing the last with a fresh replay
+    # buffer as MinSub's iterations do (a cut loses one checkpoint, not the whole training).
+    def config(c: Campaign) -> Table:
+        ones = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
+        total = c.steps_by_kind(f"td3/seed={seed}")["candidate"]
+        return chain(
+            seed=seed, w0=ones, total=total, rollout=1, checkpoint=TD3_CHECKPOINT, preset="td3"
+        )
+
+    return config
+
+
+def _fixed_rule(config: Callable[[Campaign], Table]) -> Callable[[Campaign], Table]:
+    # The first campaign ran when the quick preset decided on its 5 episodes (the fixed rule).
+    return lambda c: {**config(c), "selection": {"max_episodes": 5}}
+
+
+def first_steps() -> list[Step]:
+    """The first campaign (results/results.db) in priority order: the fixed rule (module
+    docstring)."""
     out: list[Step] = []
     experts = [Step(f"expert/{n}", 1, _expert(n), ("minsub/seed=0",)) for n in EXPERTS]
     for seed in range(5):
@@ -242,7 +293,47 @@ def steps() -> list[Step]:
         out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
     for seed in range(3):
         out.append(Step(f"minsub-s4/seed={seed}", 2, _minsub(seed, candidates=4)))
+    return [Step(s.name, s.workers, _fixed_rule(s.config), s.after) for s in out]
+
+
+def evidence_steps() -> list[Step]:
+    """The second campaign (issue 26: sequential selection, equal budgets, the decomposition,
+    TD3) in priority order (module docstring)."""
+    out: list[Step] = []
+    # Seeds in pairs, so that the one-worker steps of two seeds run side by side on two slots.
+    for pair in ((0, 1), (2, 3), (4,)):
+        out += [Step(f"minsub/seed={seed}", 2, _minsub(seed)) for seed in pair]
+        # Every checkpoint on the result's 100 report episodes: the last and the best by
+        # selection return are reported beside the one the sequential rule picks.
+        out += [
+            Step(f"ppo/seed={s}", 1, _ppo(s, report_episodes=100), (f"minsub/seed={s}",))
+            for s in pair
+        ]
+        # Its trainings are the MinSub run's iteration 0 (the same keys): only evaluation costs.
+        out += [
+            Step(f"iteration-0/seed={s}", 1, _minsub(s, iterations=1), (f"minsub/seed={s}",))
+            for s in pair
+        ]
+    for seed in range(3):
+        source = (f"minsub/seed={seed}",)
+        out.append(Step(f"final-weights/seed={seed}", 1, _final_weights(seed), source))
+    for seed in range(3):
+        out.append(Step(f"frozen/seed={seed}", 2, _minsub(seed, minsub={"eta0": 0.0})))
+    for name in EXPERTS:
+        out.append(Step(f"expert/{name}", 1, _expert(name), ("minsub/seed=0",)))
+    for seed in range(3):
+        after = tuple(f"expert/{n}" for n in EXPERTS)
+        out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
+    out.append(Step("td3/seed=0", 2, lambda _c: {**COMMON, "preset": "td3", "seed": 0}))
+    out.append(Step("td3-plain/seed=0", 1, _td3_chain(0), ("td3/seed=0",)))
+    for seed in (3, 4):  # the decomposition's last two seeds, where the time allows
+        source = (f"minsub/seed={seed}",)
+        out.append(Step(f"final-weights/seed={seed}", 1, _final_weights(seed), source))
+        out.append(Step(f"frozen/seed={seed}", 2, _minsub(seed, minsub={"eta0": 0.0})))
     return out
+
+
+PLANS: dict[str, Callable[[], list[Step]]] = {"evidence": evidence_steps, "first": first_steps}
 
 
 def _command(c: Campaign, step: Step) -> list[str]:
@@ -301,9 +392,15 @@ def main() -> None:
     parser.add_argument("--dir", type=Path, required=True, help="the campaign's folder")
     parser.add_argument("--slots", type=int, default=2, help="trainings in flight, in all")
     parser.add_argument("--plan", action="store_true", help="print the steps and stop")
+    parser.add_argument(
+        "--campaign",
+        choices=sorted(PLANS),
+        default="evidence",
+        help="which campaign's steps: `evidence` (issue 26), or `first` (results/results.db)",
+    )
     args = parser.parse_args()
     c = Campaign(args.dir)
-    plan = steps()
+    plan = PLANS[args.campaign]()
     if args.plan:
         for step in plan:
             print(f"{step.name:24} {step.workers}  {c.state(step.name) or '-':10} {step.after}")
