@@ -10,7 +10,7 @@ of stored features; nothing here is read by any decision.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -47,19 +47,29 @@ def _reference_matrix(
     return matrix
 
 
-def mean_ci95(values: FloatArray, *, seed: int) -> tuple[float, float]:
-    """95 % percentile-bootstrap interval of the mean of `values` `(n,)`, n >= 2."""
+def bootstrap_ci95(
+    values: FloatArray, statistic: Callable[[FloatArray], Any], *, seed: int
+) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of `statistic` over `values` `(n,)`
+    (`BOOTSTRAP_RESAMPLES` resamples drawn from `seed`); a constant or single value is its own
+    interval."""
     if len(values) < 2 or np.ptp(values) == 0:
-        return float(values.mean()), float(values.mean())
+        point = float(statistic(values))
+        return point, point
     interval = stats.bootstrap(
         (values,),
-        np.mean,
+        statistic,
         confidence_level=0.95,
         n_resamples=BOOTSTRAP_RESAMPLES,
         method="percentile",
         random_state=np.random.default_rng(seed),
     ).confidence_interval
     return float(interval.low), float(interval.high)
+
+
+def mean_ci95(values: FloatArray, *, seed: int) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean of `values` `(n,)`."""
+    return bootstrap_ci95(values, np.mean, seed=seed)
 
 
 def rate_ci95(events: int, trials: int) -> tuple[float, float]:

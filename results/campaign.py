@@ -1,7 +1,7 @@
 """The result campaigns of docs/RESULTS.md, every run through launch/resume.
 
-    python results/campaign.py --dir /work/evidence            # start, or continue after a stop
-    python results/campaign.py --dir /work/evidence --plan     # each step and its run's state
+    python results/campaign.py --dir /work/second            # start, or continue after a stop
+    python results/campaign.py --dir /work/second --plan     # each step and its run's state
     python results/campaign.py --dir /work/campaign --campaign first   # the first campaign's plan
 
 Every step is one `minsub-orch` run in one database (`DIR/results.db`, artifacts in
@@ -33,7 +33,7 @@ held-out report episodes per iteration and 100 for each result. The steps of eit
 the steps above for seeds 0..4 (minsub, ppo) and 0..2 (frozen, final-weights, experts), and
 `minsub-s4/seed=N` (N = 0..2), the quick preset with four candidates per iteration.
 
-`--campaign evidence` (the default; issue 26: the quick preset as it is now, sequential
+`--campaign second` (the default; issue 26: the quick preset as it is now, sequential
 selection): minsub and ppo for seeds 0..4, every `ppo` checkpoint on 100 report episodes (so
 that its last and its best checkpoint by selection return are reported beside the rule's pick);
 `iteration-0/seed=N` (N = 0..4), the quick preset stopped after iteration 0, whose trainings are
@@ -296,7 +296,7 @@ def first_steps() -> list[Step]:
     return [Step(s.name, s.workers, _fixed_rule(s.config), s.after) for s in out]
 
 
-def evidence_steps() -> list[Step]:
+def second_steps() -> list[Step]:
     """The second campaign (issue 26: sequential selection, equal budgets, the decomposition,
     TD3) in priority order (module docstring)."""
     out: list[Step] = []
@@ -333,7 +333,7 @@ def evidence_steps() -> list[Step]:
     return out
 
 
-PLANS: dict[str, Callable[[], list[Step]]] = {"evidence": evidence_steps, "first": first_steps}
+PLANS: dict[str, Callable[[], list[Step]]] = {"second": second_steps, "first": first_steps}
 
 
 def _command(c: Campaign, step: Step) -> list[str]:
@@ -395,8 +395,8 @@ def main() -> None:
     parser.add_argument(
         "--campaign",
         choices=sorted(PLANS),
-        default="evidence",
-        help="which campaign's steps: `evidence` (issue 26), or `first` (results/results.db)",
+        default="second",
+        help="which campaign's steps: `second` (issue 26), or `first` (results/results.db)",
     )
     args = parser.parse_args()
     c = Campaign(args.dir)

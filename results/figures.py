@@ -17,19 +17,17 @@ from __future__ import annotations
 import argparse
 import json
 import re
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from db.models import Iteration, Job, Model, Run
 from db.states import JobKind, JobState, ModelOrigin, RunState
-from minsub_core import interquartile_mean
+from orchestrator.across_seeds import iqm_ci
 from orchestrator.config import ExperimentConfig
 from orchestrator.features import FeatureStore
 from orchestrator.recording import held_out_result
@@ -146,23 +144,6 @@ def result_against(
         iteration=-1,
         selection_gamma=None,
     )
-
-
-def iqm_ci(values: Sequence[float], *, seed: int = 0) -> dict[str, Any]:
-    """Interquartile mean over seeds with its 95 % percentile-bootstrap interval."""
-    x = np.asarray(values, dtype=float)
-    point = float(interquartile_mean(x))
-    if len(x) < 2 or np.ptp(x) == 0:
-        return {"iqm": point, "ci95": [point, point], "n": len(x)}
-    ci = stats.bootstrap(
-        (x,),
-        interquartile_mean,
-        confidence_level=0.95,
-        n_resamples=10_000,
-        method="percentile",
-        random_state=np.random.default_rng(seed),
-    ).confidence_interval
-    return {"iqm": point, "ci95": [float(ci.low), float(ci.high)], "n": len(x)}
 
 
 def _seed(name: str) -> int:
@@ -535,18 +516,24 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def read_only(db: Path) -> Engine:
+    """An engine on a campaign's database that cannot write it (a committed file stays as it is),
+    at the schema this code reads."""
+    from db.engine import make_readonly_engine
+    from db.schema import check_schema
+
+    engine = make_readonly_engine(str(db))
+    check_schema(engine, allow_empty=False, require_head=True)
+    return engine
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--db", type=Path, default=Path("results/results.db"))
     parser.add_argument("--data", type=Path, default=Path("docs/data/results.json"))
     parser.add_argument("--img", type=Path, default=Path("docs/img"))
     args = parser.parse_args()
-    from db.engine import make_readonly_engine
-    from db.schema import check_schema
-
-    engine = make_readonly_engine(str(args.db))  # mode=ro: a committed file stays as it is
-    check_schema(engine, allow_empty=False, require_head=True)
-    numbers = campaign_numbers(engine)
+    numbers = campaign_numbers(read_only(args.db))
     args.data.write_text(json.dumps(numbers, indent=1, default=str) + "\n")
     figures = plot_all(numbers, args.img)
     print(f"{args.data}: {len(numbers['runs'])} runs; figures: {', '.join(map(str, figures))}")

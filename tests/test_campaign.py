@@ -47,14 +47,14 @@ def test_every_step_is_a_valid_config_after_the_runs_it_needs(plan: str, tmp_pat
         )
         assert "BipedalWalkerHardcore-v3" in config.extra_eval_envs, step.name
         assert config.env_id == "BipedalWalker-v3"
-        # The first campaign decided on 5 episodes; the evidence campaign as the preset does.
+        # The first campaign decided on 5 episodes; the second campaign as the preset does.
         fixed = config.selection.max_episodes == config.eval_episodes
         assert fixed == (plan == "first"), step.name
 
 
 def test_the_equal_budget_arms_get_the_runs_steps_they_copy(tmp_path: Path) -> None:
     c = StubCampaign(tmp_path)
-    steps = {s.name: s for s in campaign.evidence_steps()}
+    steps = {s.name: s for s in campaign.second_steps()}
     minsub_total = sum(MINSUB_STEPS.values())
     for name in ("ppo/seed=0", "final-weights/seed=1"):
         table = steps[name].config(c)

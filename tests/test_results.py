@@ -11,7 +11,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
-from sqlalchemy import select
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
 from db.engine import make_readonly_engine
@@ -101,3 +101,27 @@ def test_a_committed_single_run_holds_what_the_docs_quote(name: str) -> None:
         ret,
     )
     assert sum(j.kind == "selection" for j in jobs) == rounds
+
+
+def test_the_audits_three_wordings_as_corrected(numbers: dict) -> None:
+    """The three wordings an audit of the campaign found wrong, as docs/RESULTS.md and the README
+    now say them."""
+    runs = numbers["runs"]
+    walker = {n: r["result"]["report_return_mean"] for n, r in runs.items() if r["result"]}
+    # "every novice-pool MinSub result with S = 2 is below 284; with S = 4 seed 0's reaches 286.5"
+    assert max(v for n, v in walker.items() if n.startswith("minsub/")) < 284
+    assert round(walker["minsub-s4/seed=0"], 1) == 286.5
+    # Seed 1's strict gamma of 0.75 is an exact tie on falls with a novice (9 falls in 100 each).
+    seed1 = runs["minsub/seed=1"]["result"]
+    assert (seed1["report_gamma"], seed1["report_gamma_strict"]) == (1.0, 0.75)
+    assert seed1["margins"]["fall"] == 0.0 and seed1["report_fall_rate"] == 0.09
+    # Hardcore: every mean return negative; single episodes reach +58.1; none reaches the end.
+    assert all(r["hardcore"]["report_return_mean"] < 0 for r in runs.values() if r.get("hardcore"))
+    with make_readonly_engine(str(DB)).connect() as c:
+        best, n, ends = c.execute(
+            text(
+                "SELECT max(env_return), count(*), sum(outcome = 'success') FROM episodes "
+                "WHERE env_id = 'BipedalWalkerHardcore-v3' AND purpose = 'report'"
+            )
+        ).one()
+    assert (round(best, 1), n, ends) == (58.1, 14_140, 0)

@@ -1,0 +1,262 @@
+"""The second campaign's numbers (issue 26), from its database (`results/campaign.py`).
+
+    python results/second_campaign.py --db /work/second/results.db  # docs/data/second_campaign.json
+
+Reads only, like `figures.py`, whose readers it uses: every figure on the held-out report
+episodes (100 per result), through the product's own feature code. Per arm and run seed, the
+result's mean return and fall rate on BipedalWalker-v3 and, zero-shot, BipedalWalkerHardcore-v3,
+and its report gamma against the seed's R (gammas compare only within one pool). Arms that are
+not runs of their own: `ppo-last` and `ppo-best-return`, the plain-PPO chain's last checkpoint
+and its best by mean return on the selection episodes every checkpoint has (the first
+`eval_episodes`), beside `ppo`, the checkpoint the sequential rule picked; the same for
+`td3-plain`.
+
+Against MinSub, per arm, on the seeds both have (`orchestrator.across_seeds`): the paired
+per-seed differences with a bootstrap interval, the exact Wilcoxon signed-rank and sign tests,
+Holm's adjustment over the family of return comparisons on each env, and the seeds a paired
+t-test would need to see a difference of the size seen. Per arm: the IQM over seeds with its
+bootstrap interval, and the budget (training steps, selection and report episode steps,
+worker-hours, each as the run would cost alone: reused trainings and shared episodes counted).
+Steps that are not done are left out and listed under `missing`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, and_, func, select
+from sqlalchemy.orm import Session, aliased
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # `figures`, beside this file
+
+from campaign import second_steps
+from figures import HARDCORE, StoredRun, done_runs, read_only, result_against
+
+from db.models import Episode, Iteration, Job, Model
+from db.repository import reference_members
+from db.states import EpisodePurpose, JobKind, JobState
+from orchestrator.across_seeds import holm, iqm_ci, paired, seeds_needed
+
+WALKER = "BipedalWalker-v3"
+RUN_ARMS = ("minsub", "ppo", "iteration-0", "frozen", "final-weights", "experts", "td3")
+CHECKPOINT_ARMS = {"ppo": "ppo", "td3-plain": "td3-plain"}  # chains: rule, last, best return
+COMPARED = (
+    "ppo",
+    "ppo-last",
+    "ppo-best-return",
+    "iteration-0",
+    "frozen",
+    "final-weights",
+    "experts",
+)
+TRAININGS = (JobKind.POOL, JobKind.CANDIDATE, JobKind.FINAL)
+
+
+def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
+    """Every number of the second campaign (module docstring)."""
+    with Session(engine) as session:
+        runs = done_runs(session)
+        planned = [s.name for s in second_steps()]
+        arms: dict[str, dict[int, dict[str, Any]]] = {}
+        for name, stored in sorted(runs.items()):
+            arm, _, seed = name.partition("/seed=")
+            if not seed.isdigit() or name not in planned:
+                continue
+            outcomes = _outcomes(session, stored, arm)
+            for which, outcome in outcomes.items():
+                if outcome is not None:
+                    arms.setdefault(which, {})[int(seed)] = outcome
+        return {
+            "missing": [n for n in planned if n not in runs],
+            "arms": {arm: _arm(session, runs, arm, per_seed) for arm, per_seed in arms.items()},
+            "against_minsub": _against_minsub(arms),
+            "pool_strength": _pool_strength(session, runs),
+        }
+
+
+def _outcomes(session: Session, stored: StoredRun, arm: str) -> dict[str, dict[str, Any] | None]:
+    """The run's result (and, for a chain, its last and best-return checkpoints) as outcomes."""
+    if stored.run.best_model_id is None:
+        return {}
+    out = {arm: _outcome(session, stored.run.best_model_id, stored)}
+    if arm in CHECKPOINT_ARMS:
+        last, best = _last_and_best_return(session, stored)
+        out[f"{arm}-last"] = _outcome(session, last, stored)
+        out[f"{arm}-best-return"] = _outcome(session, best, stored)
+    return out
+
+
+def _outcome(session: Session, model_id: int, stored: StoredRun) -> dict[str, Any] | None:
+    """`model_id` on its report episodes against `stored`'s R, on each env."""
+    walker = result_against(session, model_id, stored)
+    if walker is None:
+        return None
+    hardcore = (
+        result_against(session, model_id, stored, env_id=HARDCORE)
+        if HARDCORE in stored.config.extra_eval_envs
+        else None
+    )
+    return {
+        "run": stored.run.name,
+        "model_id": model_id,
+        "report_episodes": walker["report_episodes"],
+        "return": walker["report_return_mean"],
+        "return_ci95": walker["report_return_ci95"],
+        "fall_rate": walker["report_fall_rate"],
+        "gamma": walker["report_gamma"],
+        "hardcore_return": None if hardcore is None else hardcore["report_return_mean"],
+        "hardcore_fall_rate": None if hardcore is None else hardcore["report_fall_rate"],
+    }
+
+
+def _last_and_best_return(session: Session, stored: StoredRun) -> tuple[int, int]:
+    """A chain's last checkpoint, and its checkpoint of the highest mean return on the first
+    `eval_episodes` selection episodes (the ones every checkpoint has; ties: the earlier)."""
+    chosen = session.execute(
+        select(Iteration.index, Iteration.chosen_model_id)
+        .where(Iteration.run_id == stored.run.id, Iteration.chosen_model_id.is_not(None))
+        .order_by(Iteration.index)
+    ).all()
+    models = [int(m) for _, m in chosen]
+    means = dict(
+        session.execute(
+            select(Episode.model_id, func.avg(Episode.env_return))
+            .where(Episode.model_id.in_(models), Episode.env_id == stored.run.env_id)
+            .where(Episode.purpose == EpisodePurpose.SELECTION)
+            .where(Episode.seed_index < stored.config.eval_episodes)
+            .group_by(Episode.model_id)
+        ).all()
+    )
+    best = max(models, key=lambda m: (means[m], -models.index(m)))
+    return models[-1], best
+
+
+def _arm(
+    session: Session, runs: dict[str, StoredRun], arm: str, per_seed: dict[int, dict[str, Any]]
+) -> dict[str, Any]:
+    budgets = {s: _budget(session, runs[o["run"]]) for s, o in sorted(per_seed.items())}
+    hardcore = [o["hardcore_return"] for o in per_seed.values() if o["hardcore_return"] is not None]
+    return {
+        "seeds": sorted(per_seed),
+        "per_seed": dict(sorted(per_seed.items())),
+        "return_iqm": iqm_ci([o["return"] for o in per_seed.values()]),
+        "hardcore_return_iqm": iqm_ci(hardcore) if hardcore else None,
+        "budget_per_seed": budgets,
+        "budget_mean": {
+            key: sum(b[key] for b in budgets.values()) / len(budgets)
+            for key in next(iter(budgets.values()))
+        },
+    }
+
+
+def _budget(session: Session, stored: StoredRun) -> dict[str, float]:
+    """What the run would cost alone: its trainings' steps (reused ones too; R's novices apart
+    from the learners', which for MinSub grow out of R and for a chain do not), the selection and
+    report episode steps of every model it evaluated (on every env), and its jobs' worker hours
+    (a reused job: the hours of the job that ran it)."""
+    run_id = stored.run.id
+    models = select(Job.model_id).where(Job.run_id == run_id, Job.model_id.is_not(None))
+    training = dict(
+        session.execute(
+            select(Job.kind, func.sum(Model.timesteps))
+            .join(Job, Job.model_id == Model.id)
+            .where(Job.run_id == run_id, Job.state == JobState.DONE, Job.kind.in_(TRAININGS))
+            .group_by(Job.kind)
+        ).all()
+    )
+    episodes = dict(
+        session.execute(
+            select(Episode.purpose, func.sum(Episode.length))
+            .where(Episode.model_id.in_(models))
+            .group_by(Episode.purpose)
+        ).all()
+    )
+    ran = aliased(Job)
+    seconds = 0.0
+    for job, original in session.execute(
+        select(Job, ran)
+        .outerjoin(ran, and_(ran.id == Job.reused_job_id))
+        .where(Job.run_id == run_id, Job.state == JobState.DONE)
+    ).all():
+        timed = original if original is not None else job
+        if timed.worker_started_at and timed.worker_finished_at:
+            seconds += (timed.worker_finished_at - timed.worker_started_at).total_seconds()
+    return {
+        "pool_training_steps": float(training.pop(JobKind.POOL, 0)),
+        "learner_training_steps": float(sum(training.values())),
+        "selection_episode_steps": float(episodes.get(EpisodePurpose.SELECTION, 0)),
+        "report_episode_steps": float(episodes.get(EpisodePurpose.REPORT, 0)),
+        "worker_hours": seconds / 3600,
+    }
+
+
+def _against_minsub(arms: dict[str, dict[int, dict[str, Any]]]) -> dict[str, Any]:
+    """Each compared arm against MinSub, paired by seed (differences: MinSub minus the arm),
+    with Holm's adjustment over each env's family of return comparisons."""
+    minsub = arms.get("minsub", {})
+    out: dict[str, Any] = {"comparisons": {}}
+    for env, key in ((WALKER, "return"), (HARDCORE, "hardcore_return")):
+        family: dict[str, Any] = {}
+        for arm in COMPARED:
+            other = arms.get(arm, {})
+            a = {s: o[key] for s, o in minsub.items() if o[key] is not None}
+            b = {s: o[key] for s, o in other.items() if o[key] is not None}
+            comparison = paired(a, b)
+            if comparison["n"]:
+                comparison["seeds_needed"] = seeds_needed(comparison["differences"])
+                family[arm] = comparison
+        adjusted = holm({arm: c["wilcoxon_p"] for arm, c in family.items()})
+        for arm, comparison in family.items():
+            comparison["wilcoxon_p_holm"] = adjusted[arm]
+        out["comparisons"][env] = family
+    falls = {}
+    for arm in COMPARED:
+        a = {s: o["fall_rate"] for s, o in minsub.items()}
+        b = {s: o["fall_rate"] for s, o in arms.get(arm, {}).items()}
+        if set(a) & set(b):
+            falls[arm] = paired(a, b)
+    out["fall_rate"] = falls
+    out["family_size"] = {env: len(family) for env, family in out["comparisons"].items()}
+    return out
+
+
+def _pool_strength(session: Session, runs: dict[str, StoredRun]) -> dict[int, list[Any]]:
+    """Per run seed, each member of the MinSub run's R on its report episodes."""
+    out: dict[int, list[Any]] = {}
+    for name, stored in sorted(runs.items()):
+        arm, _, seed = name.partition("/seed=")
+        if arm != "minsub" or not seed.isdigit():
+            continue
+        pool = stored.config.pool
+        names = [n.name for n in pool.novices] + [d.name for d in pool.demonstrators]
+        members = []
+        for member in reference_members(session, stored.run.id):
+            result = result_against(session, member.model_id, stored)
+            members.append(
+                {
+                    "name": names[member.member_rank],
+                    "model_id": member.model_id,
+                    "return": None if result is None else result["report_return_mean"],
+                    "fall_rate": None if result is None else result["report_fall_rate"],
+                }
+            )
+        out[int(seed)] = members
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--db", type=Path, required=True)
+    parser.add_argument("--data", type=Path, default=Path("docs/data/second_campaign.json"))
+    args = parser.parse_args()
+    numbers = second_campaign_numbers(read_only(args.db))
+    args.data.write_text(json.dumps(numbers, indent=1, default=str) + "\n")
+    print(f"{args.data}: {len(numbers['arms'])} arms; missing: {len(numbers['missing'])} steps")
+
+
+if __name__ == "__main__":
+    main()
