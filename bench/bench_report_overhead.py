@@ -25,7 +25,7 @@ from sqlalchemy import func, select
 
 from db.engine import make_readonly_engine
 from db.models import Iteration, Job, Run
-from db.states import IterationState, JobKind
+from db.states import HELD_OUT_KINDS, IterationState, JobKind
 
 
 def main() -> None:
@@ -62,7 +62,7 @@ def main() -> None:
             )
         report_seconds = conn.scalar(
             select(func.sum(Job.eval_seconds)).where(
-                Job.run_id == args.run, Job.kind == JobKind.REPORT
+                Job.run_id == args.run, Job.kind.in_(HELD_OUT_KINDS)
             )
         )
     wall = (finished - created).total_seconds()

@@ -51,8 +51,8 @@ def config_validate(
 
 @db_app.command("upgrade")
 def db_upgrade(db: DbOption = None) -> None:
-    """Bring a database written by an older minsub-orch to this version's schema (additive
-    Alembic migrations, one transaction; launch and resume do it on their own)."""
+    """Bring a database written by an older minsub-orch to this version's schema (Alembic
+    migrations, one transaction; launch and resume do it on their own)."""
     from db.open import upgrade_existing
 
     with user_errors():

@@ -87,12 +87,24 @@ class NewJob:
     """the stored spec (`workers.specs.JobSpec.to_json()`)"""
     training_key: str
     """its identity (`JobSpec.key`): what `reusable_jobs` finds it by"""
+    trains: bool
+    """its spec trains a model (`JobSpec.train` is set): it must agree with its kind's `trains`"""
+
+
+class JobKindError(StoredStateError):
+    """A job whose spec trains under a kind that only evaluates, or the reverse: a bug in the
+    caller. Nothing was written."""
 
 
 def add_jobs(
     session: Session, run_id: int, *, kind: JobKind, iteration: int, jobs: Sequence[NewJob]
 ) -> list[Job]:
-    """Add one stage's jobs, each `pending`; returns them (ids assigned)."""
+    """Add one stage's jobs, each `pending`; returns them (ids assigned). Raises `JobKindError`
+    for a job whose spec does not do what `kind` says."""
+    for job in jobs:
+        if job.trains != kind.trains:
+            does = "trains" if job.trains else "only evaluates"
+            raise JobKindError(f"a {kind} job's spec {does} (slot {job.slot})")
     rows = [
         Job(
             run_id=run_id,

@@ -100,24 +100,34 @@ def list_runs(session: Session) -> list[Run]:
     return list(session.scalars(select(Run).order_by(Run.id)))
 
 
-def jobs_of(session: Session, run_id: int, *, kind: str, iteration: int) -> list[Job]:
-    """The jobs of one stage, in slot order (what they are, not when they ran)."""
+def jobs_of(
+    session: Session, run_id: int, *, kind: JobKind | Collection[JobKind], iteration: int
+) -> list[Job]:
+    """The jobs of one stage (of `kind`, or of any of several kinds), in slot order (what they
+    are, not when they ran)."""
     query = (
         select(Job)
-        .where(Job.run_id == run_id, Job.kind == kind, Job.iteration == iteration)
+        .where(Job.run_id == run_id, Job.kind.in_(_kinds(kind)), Job.iteration == iteration)
         .order_by(Job.slot)
     )
     return list(session.scalars(query))
 
 
-def open_jobs(session: Session, run_id: int, *, kind: JobKind) -> list[Job]:
-    """The run's jobs of `kind` not yet settled, by iteration then slot."""
+def open_jobs(
+    session: Session, run_id: int, *, kind: JobKind | Collection[JobKind]
+) -> list[Job]:
+    """The run's jobs of `kind` (or of any of several kinds) not yet settled, by iteration then
+    slot."""
     query = (
         select(Job)
-        .where(Job.run_id == run_id, Job.kind == kind, Job.state.in_(_OPEN))
+        .where(Job.run_id == run_id, Job.kind.in_(_kinds(kind)), Job.state.in_(_OPEN))
         .order_by(Job.iteration, Job.slot)
     )
     return list(session.scalars(query))
+
+
+def _kinds(kind: JobKind | Collection[JobKind]) -> list[JobKind]:
+    return [kind] if isinstance(kind, JobKind) else list(kind)
 
 
 _OPEN = (JobState.PENDING, JobState.RUNNING)

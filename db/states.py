@@ -39,10 +39,14 @@ class JobState(StrEnum):
 
 
 class JobKind(StrEnum):
-    """What a job is for."""
+    """What a job is for: each kind either trains a model (`trains`) or evaluates a stored one as
+    it is, and its episodes are selection or held-out report episodes (`held_out`)."""
 
     POOL = "pool_init"
     """trains a novice of the initial pool (iteration -1)"""
+    DEMONSTRATOR = "demonstrator"
+    """evaluates an imported `sb3` demonstrator of the initial pool as it is on the run's
+    selection seeds (iteration -1; `model_id` names it); it trains nothing"""
     CANDIDATE = "candidate"
     """trains candidate i of iteration t"""
     FINAL = "final_retrain"
@@ -53,10 +57,29 @@ class JobKind(StrEnum):
     sequential learner choice (ALGORITHM.md section 7.2; `model_id` names the evaluated model);
     it trains nothing"""
     REPORT = "report"
-    """evaluates a stored model as it is on held-out report seeds (ALGORITHM.md section 7.1), in
-    jobs of at most `orchestrator.jobs.REPORT_CHUNK` episodes numbered by slot: the members of R
-    (iteration -1), the chosen learner of iteration t and, after the last iteration, the run's
-    result (iteration t); `model_id` names the evaluated model; it trains nothing"""
+    """evaluates a learner as it is on held-out report seeds (ALGORITHM.md section 7.1), in jobs
+    of at most `orchestrator.jobs.REPORT_CHUNK` episodes numbered by slot: the chosen learner of
+    iteration t and, after the last iteration, the run's result (iteration t); `model_id` names
+    the evaluated model; it trains nothing"""
+    POOL_REPORT = "pool_report"
+    """evaluates a member of R as it is on held-out report seeds, as `REPORT` does a learner
+    (iteration -1); it trains nothing"""
+
+    @property
+    def trains(self) -> bool:
+        """Its job trains a model (and then evaluates it); otherwise it evaluates one as it is."""
+        return self in TRAINING_KINDS
+
+    @property
+    def held_out(self) -> bool:
+        """Its episodes are held-out report episodes, which no decision reads."""
+        return self in HELD_OUT_KINDS
+
+
+TRAINING_KINDS = (JobKind.POOL, JobKind.CANDIDATE, JobKind.FINAL)
+REFERENCE_POOL_KINDS = (JobKind.POOL, JobKind.DEMONSTRATOR)
+"""The kinds of the pool stage's jobs, which make R: novices trained, demonstrators evaluated."""
+HELD_OUT_KINDS = (JobKind.REPORT, JobKind.POOL_REPORT)
 
 
 class ResultKind(StrEnum):

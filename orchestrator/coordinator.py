@@ -27,7 +27,14 @@ from db import lifecycle
 from db import repository as repo
 from db.engine import session_scope
 from db.models import Iteration, Job, Run
-from db.states import IterationState, JobKind, JobState, RunState
+from db.states import (
+    HELD_OUT_KINDS,
+    REFERENCE_POOL_KINDS,
+    IterationState,
+    JobKind,
+    JobState,
+    RunState,
+)
 from db.values import Member
 from orchestrator.artifacts import run_folder
 from orchestrator.artifacts import storage_root as default_storage_root
@@ -299,7 +306,7 @@ class Coordinator:
 
     def _finish_pool(self, session: Session) -> None:
         """Scales from R, the initial pool events, and iteration 0 (ALGORITHM.md sections 1, 6)."""
-        jobs = repo.jobs_of(session, self.run_id, kind=JobKind.POOL, iteration=-1)
+        jobs = repo.jobs_of(session, self.run_id, kind=REFERENCE_POOL_KINDS, iteration=-1)
         failed = [j for j in jobs if j.state != JobState.DONE]
         if failed:
             self._fail(
@@ -383,14 +390,15 @@ def next_stage(session: Session, run_id: int, config: ExperimentConfig) -> tuple
     if not run.state.is_active():
         return None
 
-    def open_jobs(kind: JobKind, iteration: int) -> tuple[int, ...]:
+    def open_jobs(kind: JobKind | tuple[JobKind, ...], iteration: int) -> tuple[int, ...]:
         jobs = repo.jobs_of(session, run_id, kind=kind, iteration=iteration)
         return tuple(j.id for j in jobs if j.state.is_open())
 
-    reports = tuple(j.id for j in repo.open_jobs(session, run_id, kind=JobKind.REPORT))
+    reports = tuple(j.id for j in repo.open_jobs(session, run_id, kind=HELD_OUT_KINDS))
     current = repo.last_iteration(session, run_id)
     if run.scales is None:
-        return Stage(StageKind.POOL, -1, open_jobs(JobKind.POOL, -1), ()), "pool initialisation"
+        pool = open_jobs(REFERENCE_POOL_KINDS, -1)
+        return Stage(StageKind.POOL, -1, pool, ()), "pool initialisation"
     if current is not None and current.state == IterationState.TRAINING:
         t = current.index
         jobs = open_jobs(JobKind.CANDIDATE, t) + open_jobs(JobKind.SELECTION, t)

@@ -187,7 +187,7 @@ def store_demonstrators(
                 session,
                 config,
                 run_id=run_id,
-                kind=JobKind.POOL,
+                kind=JobKind.DEMONSTRATOR,
                 iteration=-1,
                 models={item.rank: model},
                 seeds=selection,

@@ -106,7 +106,7 @@ def new_jobs(
             eval_env_ids=tuple(config.extra_eval_envs),
             parent_model_id=None if parent is None else parent.id,
         )
-        jobs.append(NewJob(slot, seed, spec.to_json(), spec.key(parent_hash)))
+        jobs.append(NewJob(slot, seed, spec.to_json(), spec.key(parent_hash), trains=True))
     add_jobs(session, run_id, kind=kind, iteration=iteration, jobs=jobs)
 
 
@@ -124,7 +124,8 @@ def new_report_jobs(
     seeds `[episodes]`, on its env and the extra evaluation envs, in jobs of at most
     `REPORT_CHUNK` episodes numbered from `first_slot` (so that a report left running when a
     stage's trainings are done holds a worker only briefly into the next stage, and the final
-    report uses every worker). Returns the next free slot."""
+    report uses every worker). Iteration -1 is R's (`pool_report`), any other a learner's
+    (`report`). Returns the next free slot."""
     seeds = report_seeds(config.seed, config.final_report_episodes)[episodes]
     slot = first_slot
     for model in models:
@@ -133,7 +134,7 @@ def new_report_jobs(
                 session,
                 config,
                 run_id=run_id,
-                kind=JobKind.REPORT,
+                kind=JobKind.POOL_REPORT if iteration < 0 else JobKind.REPORT,
                 iteration=iteration,
                 models={slot: model},
                 seeds=seeds[start : start + REPORT_CHUNK],
@@ -157,8 +158,8 @@ def new_evaluation_jobs(
     seeds: Sequence[int],
 ) -> None:
     """Add evaluation-only jobs (`JobSpec(train=None)`): model `models[slot]` evaluated as it is
-    on `seeds`, on its env and the extra evaluation envs. Kind `report`: held-out report seeds;
-    kind `pool_init`: an `sb3` demonstrator of R on the run's selection seeds."""
+    on `seeds`, on its env and the extra evaluation envs, under `kind` (one that trains nothing:
+    `report`, `pool_report`, `selection`, `demonstrator`)."""
     if not seeds:
         return
     jobs = []
@@ -170,7 +171,8 @@ def new_evaluation_jobs(
             eval_env_ids=tuple(config.extra_eval_envs),
             parent_model_id=model.id,
         )
-        jobs.append(NewJob(slot, seeds[0], spec.to_json(), spec.key(model.artifact_hash)))
+        key = spec.key(model.artifact_hash)
+        jobs.append(NewJob(slot, seeds[0], spec.to_json(), key, trains=False))
     add_jobs(session, run_id, kind=kind, iteration=iteration, jobs=jobs)
 
 

@@ -57,9 +57,10 @@ class TrackedJob:
 
     @property
     def evaluates(self) -> bool:
-        """It only evaluates its parent model (`JobSpec(train=None)`): a report, or an `sb3`
+        """It only evaluates its parent model (`JobSpec(train=None)`; its kind's `trains` says
+        the same, which `add_jobs` checked): a report, a selection round, or an `sb3`
         demonstrator's selection episodes; it trains nothing."""
-        return self.spec.train is None
+        return not self.kind.trains
 
     @property
     def purpose(self) -> EpisodePurpose:
@@ -68,10 +69,10 @@ class TrackedJob:
     @property
     def label(self) -> str:
         """How people see it in progress bars and messages."""
-        if self.kind == JobKind.POOL:
-            return f"{'demonstrator' if self.evaluates else 'novice'} {self.slot}"
-        if self.kind == JobKind.REPORT:
-            what = "pool" if self.iteration < 0 else f"t={self.iteration}"
+        if self.kind in (JobKind.POOL, JobKind.DEMONSTRATOR):
+            return f"{'novice' if self.kind == JobKind.POOL else 'demonstrator'} {self.slot}"
+        if self.kind.held_out:
+            what = "pool" if self.kind == JobKind.POOL_REPORT else f"t={self.iteration}"
             return f"report ({what}): model {self.spec.parent_model_id} #{self.slot}"
         if self.kind == JobKind.FINAL:
             return f"final retraining #{self.slot}"
@@ -137,7 +138,7 @@ class OutcomeWriter:
                     read_artifact(Path(model.artifact_path), model.artifact_hash)
                 except ArtifactDamagedError as err:
                     maker = None if model.job_id is None else repo.get_job(session, model.job_id)
-                    if maker is None or JobSpec.from_json(maker.spec).train is None:
+                    if maker is None or not maker.kind.trains:
                         raise ArtifactDamagedError(
                             f"{err}; no training remakes model {model.id}: restore the file, "
                             "then resume"
@@ -315,7 +316,7 @@ class OutcomeWriter:
         feature store then reads again."""
         if job.kind == JobKind.SELECTION:
             self.features.forget(model.id)
-        if self.features.space.scales is not None and job.kind != JobKind.REPORT:
+        if self.features.space.scales is not None and not job.kind.held_out:
             self.features.describe(session, model, written)
         lifecycle.settle_job(row, model_id=model.id, reused_job_id=reused_job_id)
 
@@ -323,7 +324,7 @@ class OutcomeWriter:
 def episode_purpose(kind: JobKind) -> EpisodePurpose:
     """Which episodes a job of `kind` yields: a report's are held out, any other's are the
     selection episodes every decision reads."""
-    return EpisodePurpose.REPORT if kind == JobKind.REPORT else EpisodePurpose.SELECTION
+    return EpisodePurpose.REPORT if kind.held_out else EpisodePurpose.SELECTION
 
 
 def _made_id(row: Job) -> int:

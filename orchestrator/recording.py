@@ -239,7 +239,7 @@ def record_reports(
     ]
     if not pending:
         return []
-    r_jobs = repo.jobs_of(session, run.id, kind=JobKind.REPORT, iteration=-1)
+    r_jobs = repo.jobs_of(session, run.id, kind=JobKind.POOL_REPORT, iteration=-1)
     if any(j.state != JobState.DONE for j in r_jobs):
         return []  # R's report jobs are not all done yet (running, or failed until retried)
     reference = repo.reference_members(session, run.id)
@@ -282,9 +282,7 @@ def record_result(
     """The run is done: its result model (best so far) on the final report episodes; returns
     the iterations whose reports were recorded with it."""
     reported = record_reports(session, run, config, features)
-    failed = [
-        j for j in repo.jobs_in_state(session, run.id, JobState.FAILED) if j.kind == JobKind.REPORT
-    ]
+    failed = [j for j in repo.jobs_in_state(session, run.id, JobState.FAILED) if j.kind.held_out]
     if failed:
         # Resumable: `resume` retries failed jobs, then this stage runs again.
         message = (

@@ -156,7 +156,7 @@ def test_a_lost_ray_interrupts_the_run_without_spending_attempts_and_resume_ends
         ).fetchall()
     assert {(kind, state) for kind, state, _, _ in open_jobs} == {
         ("candidate", "pending"),
-        ("report", "pending"),
+        ("pool_report", "pending"),
     }
     candidates = [(n, error) for kind, _, n, error in open_jobs if kind == "candidate"]
     assert candidates and all("this machine's Ray stopped" in (e or "") for _, e in candidates)

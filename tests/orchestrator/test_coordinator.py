@@ -47,8 +47,8 @@ def test_run_reaches_the_end_and_records_every_iteration(db_url: str, tmp_path: 
         jobs = list(s.scalars(select(Job)))
         assert all(j.state == "done" and j.attempts == 1 for j in jobs)
         kinds = Counter(j.kind for j in jobs)
-        # 3 novices, 2 candidates per iteration; reports: R, each chosen learner, the result
-        assert kinds == {"pool_init": 3, "candidate": 3 * 2, "report": 3 + 3 + 1}
+        # 3 novices, 2 candidates per iteration; reports: R's, each chosen learner's, the result's
+        assert kinds == {"pool_init": 3, "candidate": 3 * 2, "pool_report": 3, "report": 3 + 1}
         purposes = dict(
             s.execute(select(Episode.purpose, func.count()).group_by(Episode.purpose)).all()
         )

@@ -181,7 +181,7 @@ def test_an_sb3_demonstrator_is_evaluated_like_a_novice_on_the_runs_seeds(
             (e.seed, e.length, e.env_return, e.outcome, dict(e.costs)) for e in expected
         ]
     with session_scope(make_engine(url)) as s:
-        job = s.scalars(select(Job).where(Job.kind == "pool_init", Job.slot == 1)).one()
+        job = s.scalars(select(Job).where(Job.kind == "demonstrator", Job.slot == 1)).one()
         assert job.model_id == model.id and job.spec["evaluate_only"] and job.state == "done"
 
 
@@ -201,7 +201,7 @@ def test_a_demonstrator_without_a_policy_joins_with_its_own_episodes(
     costs = [e.costs for e in _episodes(url, table.id, "selection")]
     assert costs[0] == {"time": 0.5, "effort": 0.3, "precision": 1.2}  # F's components only
     with session_scope(make_engine(url)) as s:
-        jobs = s.scalars(select(Job.model_id).where(Job.kind == "report", Job.iteration == -1))
+        jobs = s.scalars(select(Job.model_id).where(Job.kind == "pool_report"))
         assert sorted(j for j in jobs if j is not None) == sorted(
             m.model_id for m in _r_members(s)[:2]
         )  # only the novice and the sb3 model are evaluated on the report seeds
@@ -223,7 +223,7 @@ def test_a_second_run_reuses_the_sb3_demonstrators_evaluation(
     with session_scope(make_engine(url)) as s:
         first, again = (
             s.scalars(
-                select(Job).where(Job.run_id == r, Job.kind == "pool_init", Job.slot == 1)
+                select(Job).where(Job.run_id == r, Job.kind == "demonstrator", Job.slot == 1)
             ).one()
             for r in (1, run_id)
         )

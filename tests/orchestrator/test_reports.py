@@ -53,7 +53,8 @@ def test_report_seeds_are_disjoint_from_selection_seeds_and_stored(
         assert seeds["report"] == set(report_seeds(config.seed, config.final_report_episodes))
         assert not seeds["selection"] & seeds["report"]
         # A report job trains nothing: it names the model it evaluated, which has no new row.
-        reports = s.scalars(select(Job).where(Job.kind == "report")).all()
+        reports = s.scalars(select(Job).where(Job.kind.in_(["report", "pool_report"]))).all()
+        assert {j.kind for j in reports} == {"report", "pool_report"}
         trained = s.scalar(select(func.count()).select_from(Model).where(Model.run_id == run_id))
         assert trained == len(config.pool.novices) + config.candidates
         assert {j.model_id for j in reports} <= set(s.scalars(select(Model.id)))
@@ -121,7 +122,7 @@ def test_a_report_that_fails_for_good_fails_the_run_and_resume_retries_it(
         assert run is not None and run.result is None
         assert run.message is not None and "report job(s) failed" in run.message
         failed = s.get(Job, 6)
-        assert failed is not None and failed.kind == "report" and failed.state == "failed"
+        assert failed is not None and failed.kind == "pool_report" and failed.state == "failed"
         # Everything else was decided: the iteration is updated, its own report stored.
         assert s.scalars(select(Iteration.state)).all() == ["updated"]
     fixed = InlineDispatcher()

@@ -11,6 +11,7 @@ from sqlalchemy import select
 
 from db.engine import make_engine, session_scope
 from db.models import Job, Model
+from db.states import JobKind
 from tests.support import InlineDispatcher, drive_inline, final_state, tiny_config
 from workers import hyperparams as hp_mod
 from workers.specs import JobSpec, TrainSpec
@@ -73,13 +74,13 @@ def test_a_run_that_differs_later_reuses_only_the_trainings_it_shares(
     assert state == "done"
     jobs = jobs_of(db_url, second)
     reused = {key for key, job in jobs.items() if job.reused_job_id is not None}
-    trainings = {key for key in jobs if key[0] != "report"}
+    trainings = {key for key in jobs if not JobKind(key[0]).held_out}
     assert reused & trainings == {key for key in trainings if key[1] < 2}
-    assert {("report", -1, slot) for slot in range(3)} | {("report", 0, 0)} <= reused
-    executed = {j.id for k, j in jobs.items() if k[0] != "report" and k[1] == 2}
+    assert {("pool_report", -1, slot) for slot in range(3)} | {("report", 0, 0)} <= reused
+    executed = {j.id for k, j in jobs.items() if not JobKind(k[0]).held_out and k[1] == 2}
     assert executed <= set(dispatcher.executions)
     assert set(dispatcher.executions) - executed <= {
-        j.id for k, j in jobs.items() if k[0] == "report"
+        j.id for k, j in jobs.items() if JobKind(k[0]).held_out
     }
 
 
@@ -168,6 +169,8 @@ def test_reuse_off_or_a_lost_or_damaged_artifact_trains_again(db_url: str, tmp_p
     assert state == "done"
     # Every training runs again; a report of the same model bytes needs no artifact: reused.
     jobs = jobs_of(db_url, third)
-    assert sorted(lost.executions) == sorted(j.id for k, j in jobs.items() if k[0] != "report")
-    assert all(j.reused_job_id is not None for k, j in jobs.items() if k[0] == "report")
+    assert sorted(lost.executions) == sorted(
+        j.id for k, j in jobs.items() if not JobKind(k[0]).held_out
+    )
+    assert all(j.reused_job_id is not None for k, j in jobs.items() if JobKind(k[0]).held_out)
     assert final_state(db_url, third) == final_state(db_url, first)

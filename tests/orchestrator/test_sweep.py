@@ -110,8 +110,11 @@ def test_a_sweep_runs_each_point_once_and_resumes(tmp_path: Path) -> None:
             "WHERE j.reused_job_id IS NOT NULL AND r.name = 'tiny/augmentation=true'"
         ).fetchall()
     # (and the held-out reports of the same models: R's and iteration 0's learner's)
-    assert {kind for kind, _ in reused} == {"pool_init", "candidate", "report"}
-    assert {iteration for kind, iteration in reused if kind == "report"} == {-1, 0}
+    assert {(kind, iteration) for kind, iteration in reused if kind.endswith("report")} == {
+        ("pool_report", -1),
+        ("report", 0),
+    }
+    assert {kind for kind, _ in reused} == {"pool_init", "candidate", "pool_report", "report"}
     # The summary has a column per grid key, with the point's value in it (plain text: the
     # output is not a terminal).
     lines = first.stdout.splitlines()
