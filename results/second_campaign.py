@@ -1,6 +1,6 @@
 """The second campaign's numbers (issue 26), from its database (`results/campaign.py`).
 
-    python results/second_campaign.py --db /work/second/results.db  # docs/data/second_campaign.json
+    python results/second_campaign.py --db /work/second/results.db  # docs/data, docs/img
 
 Reads only, like `figures.py`, whose readers it uses: every figure on the held-out report
 episodes (100 per result), through the product's own feature code. Per arm and run seed, the
@@ -248,14 +248,52 @@ def _pool_strength(session: Session, runs: dict[str, StoredRun]) -> dict[int, li
     return out
 
 
+def plot_paired(numbers: dict[str, Any], path: Path) -> Path:
+    """One panel per env: each compared arm's per-seed return differences (MinSub minus the
+    arm) as points, their mean with its 95 % bootstrap interval, and how many seeds a paired
+    t-test would need for a difference of that size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = numbers["against_minsub"]["comparisons"]
+    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4.5), squeeze=False)
+    for ax, (env, family) in zip(axes[0], envs.items(), strict=True):
+        arms = [a for a in COMPARED if a in family]
+        for y, arm in enumerate(arms):
+            c = family[arm]
+            ax.scatter(c["differences"], [y] * c["n"], color="tab:gray", s=18, zorder=3)
+            low, high = c["ci95"]
+            ax.errorbar(c["mean"], y, xerr=[[c["mean"] - low], [high - c["mean"]]], fmt="D",
+                        color="tab:blue", capsize=4, zorder=4)  # fmt: skip
+            needed = c["seeds_needed"]
+            ax.annotate(f"n={c['n']}, p={c['wilcoxon_p']:.2f}, needs {needed or '-'}",
+                        (1.0, y), xycoords=("axes fraction", "data"), xytext=(4, 0),
+                        textcoords="offset points", va="center", fontsize=8)  # fmt: skip
+        ax.axvline(0, color="black", lw=0.8)
+        ax.set_yticks(range(len(arms)), arms)
+        ax.invert_yaxis()
+        ax.set_xlabel("MinSub minus the arm: mean return on 100 report episodes")
+        ax.set_title(env)
+        ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--db", type=Path, required=True)
     parser.add_argument("--data", type=Path, default=Path("docs/data/second_campaign.json"))
+    parser.add_argument("--figure", type=Path, default=Path("docs/img/second_campaign_paired.png"))
     args = parser.parse_args()
     numbers = second_campaign_numbers(read_only(args.db))
     args.data.write_text(json.dumps(numbers, indent=1, default=str) + "\n")
+    figure = plot_paired(numbers, args.figure)
     print(f"{args.data}: {len(numbers['arms'])} arms; missing: {len(numbers['missing'])} steps")
+    print(f"figure: {figure}")
 
 
 if __name__ == "__main__":

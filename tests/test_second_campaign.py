@@ -76,3 +76,9 @@ def test_a_chains_last_checkpoint_and_the_budgets(numbers: dict[str, Any]) -> No
         "no-fall-penalty",
         "low-progress",
     ]
+
+
+@pytest.mark.slow
+def test_the_paired_figure_is_drawn(numbers: dict[str, Any], tmp_path: Path) -> None:
+    path = second_campaign.plot_paired(numbers, tmp_path / "paired.png")
+    assert path.stat().st_size > 10_000
