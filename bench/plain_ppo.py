@@ -27,7 +27,7 @@ from orchestrator.loading import build_config
 from orchestrator.seeding import eval_seeds
 from workers.callbacks import EveryTimesteps
 from workers.model_bytes import dump_model
-from workers.training import TrainSpec, _meta, build_model, evaluate, single_thread
+from workers.training import TrainSpec, artifact_meta, build_model, evaluate, single_thread
 
 
 def main() -> None:
@@ -59,7 +59,9 @@ def main() -> None:
         built = build_model(spec)
 
         def checkpoint(done: int) -> None:
-            data = dump_model(built.model, built.vecnorm, meta=_meta(spec, built.hyperparams, done))
+            data = dump_model(
+                built.model, built.vecnorm, meta=artifact_meta(spec, built.hyperparams, done)
+            )
             episodes = evaluate(data, config.env_id, seeds)
             costs = {c: float(np.mean([e.costs[c] for e in episodes])) for c in episodes[0].costs}
             point = {

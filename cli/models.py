@@ -171,3 +171,40 @@ def export(
             highlight=False,
             soft_wrap=True,
         )
+
+
+def clone(
+    run_id: int,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder to write into.")],
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Selection seeds each member of R is replayed on (default: the most a decision "
+            "may read, selection.max_episodes).",
+        ),
+    ] = None,
+    db: DbOption = None,
+) -> None:
+    """Behaviour cloning of a run's R (`workers.cloning`): the run's learner fitted to the
+    actions of every member of R that is a policy, replayed on the run's selection seeds,
+    written as `export --format sb3` writes a model: use it as a `kind = "sb3"` demonstrator to
+    compare it with R and with MinSub's learners (the imitation baseline). Reads the database
+    only."""
+    from db.open import open_existing
+    from orchestrator.standalone import clone_reference
+
+    with user_errors(), write_errors():
+        engine = open_existing(db)
+        try:
+            done, pairs, members = clone_reference(engine, run_id, output, episodes=episodes)
+        except (LookupError, ValueError) as err:
+            fail(str(err))
+    console.print(
+        f"cloned R of run {run_id} (models {', '.join(map(str, members))}) from {pairs} "
+        f"observation-action pairs into {done.folder}:",
+        highlight=False,
+        soft_wrap=True,
+    )
+    for path in done.files:
+        console.print(f"  {path}", highlight=False, soft_wrap=True)

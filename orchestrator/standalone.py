@@ -1,5 +1,5 @@
-"""Single models outside a run: trainings, renders and exports (`minsub-orch train`, `render`,
-`export`)."""
+"""Single models outside a run: trainings, renders, exports and behaviour clones (`minsub-orch
+train`, `render`, `export`, `clone`)."""
 
 from __future__ import annotations
 
@@ -117,3 +117,48 @@ def export_stored_model(engine: Engine, model_id: int, output: Path, fmt: str) -
         return export_model(data, output, fmt)
     except OSError as err:
         raise ArtifactWriteError.of(err, err.filename or output) from err
+
+
+def clone_reference(
+    engine: Engine, run_id: int, output: Path, *, episodes: int | None = None
+) -> tuple[Exported, int, list[int]]:
+    """Behaviour-clone run `run_id`'s R (`workers.cloning`): every member that is a policy,
+    replayed on the first `episodes` of the run's selection seeds (default: as many as a
+    decision may read, `selection.max_episodes`), fitted by the run's learner from the seed
+    derived for "clone", and written under `output` as an `sb3` export (a `kind = "sb3"`
+    demonstrator, `export --format sb3`'s files). Returns the export, the observation-action
+    pairs and the members cloned. Reads the database only.
+
+    Raises `LookupError` for an unknown run or one whose R is not all there yet."""
+    from orchestrator.config import ExperimentConfig
+    from orchestrator.jobs import train_weights
+    from orchestrator.seeding import derive_seed
+    from workers.cloning import clone, demonstrations
+    from workers.model_bytes import load_model
+
+    with session_scope(engine) as session:
+        run = repo.get_run(session, run_id)
+        config = ExperimentConfig.model_validate(run.config)
+        members = repo.reference_members(session, run_id)
+        if not members:
+            raise LookupError(f"run {run_id} has no reference pool yet (its pool is not done)")
+        policies = config.pool.policy_ranks()
+        stored = [repo.get_model(session, m.model_id) for m in members if m.member_rank in policies]
+        artifacts = [(m.id, Path(m.artifact_path), m.artifact_hash) for m in stored]
+    seeds = eval_seeds(config.seed, episodes or config.selection_rule().max_episodes)
+    models = [load_model(read_artifact(path, digest)) for _, path, digest in artifacts]
+    observations, actions = demonstrations(models, config.env_id, seeds)
+    spec = TrainSpec(
+        env_id=config.env_id,
+        weights=train_weights(config, {}),
+        seed=derive_seed(config.seed, "clone"),
+        timesteps=len(observations),
+        algo=config.algo,
+        hyperparams=dict(config.hyperparams),
+    )
+    data = clone(observations, actions, spec)
+    try:
+        done = export_model(data, output, "sb3")
+    except OSError as err:
+        raise ArtifactWriteError.of(err, err.filename or output) from err
+    return done, len(observations), [model_id for model_id, _, _ in artifacts]

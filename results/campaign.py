@@ -38,7 +38,11 @@ selection): minsub and ppo for seeds 0..4, every `ppo` checkpoint on 100 report 
 that its last and its best checkpoint by selection return are reported beside the rule's pick);
 `iteration-0/seed=N` (N = 0..4), the quick preset stopped after iteration 0, whose trainings are
 the MinSub run's own (reused), so it costs only its evaluation: the iteration-0 learner alone;
-frozen and final-weights for seeds 0..2, then experts; `td3/seed=0`, the td3 preset, and
+frozen and final-weights for seeds 0..2, then experts; `bc/seed=N` (N = 0..4) and
+`bc-experts/seed=N` (N = 0..2), the imitation baseline: `minsub-orch clone` of the `minsub` (or
+`experts`) run's R, evaluated as an `sb3` demonstrator of a run that is the source run with the
+clone added, stopped after one 2,048-step candidate (its trainings and R's reports are the
+source run's, reused: it adds the clone's report episodes); `td3/seed=0`, the td3 preset, and
 `td3-plain/seed=0`, plain TD3 on that run's TD3 steps in checkpoints of its 100,000-step candidate
 (each continuing the last with a fresh replay buffer, as MinSub's TD3 iterations do); last,
 frozen and final-weights for seeds 3 and 4.
@@ -251,6 +255,43 @@ def _with_experts(seed: int) -> Callable[[Campaign], Table]:
     return config
 
 
+CLONE = "clone"
+"""The behaviour clone's name among the demonstrators of its vehicle run."""
+
+
+def _cloned(seed: int, source: str) -> Callable[[Campaign], Table]:
+    """A run whose R is `source/seed=N`'s and the behaviour clone of it (`minsub-orch clone`, an
+    `sb3` demonstrator), stopped after one iteration of one 2,048-step candidate: its trainings
+    and R's reports are the source run's (reused), and what it adds is the clone's 100 report
+    episodes, which `results/second_campaign.py` compares with the source run's R and result."""
+
+    def config(c: Campaign) -> Table:
+        folder = c.dir / "clones" / f"{source}-seed={seed}"
+        if not (folder / "model.zip").exists():
+            found = c.run(f"{source}/seed={seed}")
+            assert found is not None
+            c.minsub("clone", str(found[0]), "-o", str(folder))
+        clone = {
+            "name": CLONE,
+            "kind": "sb3",
+            "path": str(folder / "model.zip"),
+            "vecnormalize": str(folder / "vecnormalize.pkl"),
+        }
+        pool = _with_experts(seed)(c)["pool"] if source == "experts" else {}
+        demonstrators = [*pool.get("demonstrators", []), clone]
+        return {
+            **COMMON,
+            "seed": seed,
+            "iterations": 1,
+            "candidates": 1,
+            "min_candidates": 1,
+            "candidate_timesteps": ROLLOUT,
+            "pool": {**pool, "demonstrators": demonstrators},
+        }
+
+    return config
+
+
 def _td3_chain(seed: int) -> Callable[[Campaign], Table]:
     # Plain TD3 on the MinSub td3 run's TD3 steps (its candidates; its R is PPO novices), in
     # checkpoints of the preset's candidate size, each continuing the last with a fresh replay
@@ -324,6 +365,13 @@ def second_steps() -> list[Step]:
     for seed in range(3):
         after = tuple(f"expert/{n}" for n in EXPERTS)
         out.append(Step(f"experts/seed={seed}", 2, _with_experts(seed), after))
+    # The imitation baseline: a clone of each seed's novices, and of the experts.
+    for seed in range(5):
+        out.append(Step(f"bc/seed={seed}", 1, _cloned(seed, "minsub"), (f"minsub/seed={seed}",)))
+    for seed in range(3):
+        out.append(
+            Step(f"bc-experts/seed={seed}", 1, _cloned(seed, "experts"), (f"experts/seed={seed}",))
+        )
     out.append(Step("td3/seed=0", 2, lambda _c: {**COMMON, "preset": "td3", "seed": 0}))
     out.append(Step("td3-plain/seed=0", 1, _td3_chain(0), ("td3/seed=0",)))
     for seed in (3, 4):  # the decomposition's last two seeds, where the time allows

@@ -33,11 +33,11 @@ from sqlalchemy.orm import Session, aliased
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # `figures`, beside this file
 
-from campaign import second_steps
+from campaign import CLONE, second_steps
 from figures import HARDCORE, StoredRun, done_runs, read_only, result_against
 
+from db import repository as repo
 from db.models import Episode, Iteration, Job, Model
-from db.repository import reference_members
 from db.states import EpisodePurpose, JobKind, JobState
 from orchestrator.across_seeds import holm, iqm_ci, paired, seeds_needed
 
@@ -52,7 +52,11 @@ COMPARED = (
     "frozen",
     "final-weights",
     "experts",
+    "bc",
 )
+CLONES = {"bc": "minsub", "bc-experts": "experts"}
+"""The clone arms and whose R each clones (`results/campaign.py`'s vehicle runs)."""
+ENV_KEYS = ((WALKER, "return"), (HARDCORE, "hardcore_return"))
 TRAININGS = (JobKind.POOL, JobKind.CANDIDATE, JobKind.FINAL)
 
 
@@ -66,7 +70,10 @@ def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
             arm, _, seed = name.partition("/seed=")
             if not seed.isdigit() or name not in planned:
                 continue
-            outcomes = _outcomes(session, stored, arm)
+            if arm in CLONES:
+                outcomes = _clone_outcome(session, stored, runs.get(f"{CLONES[arm]}/seed={seed}"))
+            else:
+                outcomes = _outcomes(session, stored, arm)
             for which, outcome in outcomes.items():
                 if outcome is not None:
                     arms.setdefault(which, {})[int(seed)] = outcome
@@ -74,8 +81,25 @@ def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
             "missing": [n for n in planned if n not in runs],
             "arms": {arm: _arm(session, runs, arm, per_seed) for arm, per_seed in arms.items()},
             "against_minsub": _against_minsub(arms),
+            "experts_against_their_clone": {
+                env: paired(_values(arms, "experts", key), _values(arms, "bc-experts", key))
+                for env, key in ENV_KEYS
+            },
             "pool_strength": _pool_strength(session, runs),
         }
+
+
+def _clone_outcome(
+    session: Session, vehicle: StoredRun, source: StoredRun | None
+) -> dict[str, dict[str, Any] | None]:
+    """The behaviour clone of `source`'s R (the demonstrator `CLONE` of its vehicle run) on its
+    report episodes against `source`'s R: the arm `bc` (or `bc-experts`) of that seed."""
+    clone = next(d for d in repo.demonstrators_of(session, vehicle.run.id) if d.name == CLONE)
+    if source is None or clone.model_id is None:
+        return {}
+    outcome = _outcome(session, clone.model_id, source)
+    arm = vehicle.run.name.partition("/seed=")[0]
+    return {arm: None if outcome is None else outcome | {"run": vehicle.run.name}}
 
 
 def _outcomes(session: Session, stored: StoredRun, arm: str) -> dict[str, dict[str, Any] | None]:
@@ -197,15 +221,11 @@ def _budget(session: Session, stored: StoredRun) -> dict[str, float]:
 def _against_minsub(arms: dict[str, dict[int, dict[str, Any]]]) -> dict[str, Any]:
     """Each compared arm against MinSub, paired by seed (differences: MinSub minus the arm),
     with Holm's adjustment over each env's family of return comparisons."""
-    minsub = arms.get("minsub", {})
     out: dict[str, Any] = {"comparisons": {}}
-    for env, key in ((WALKER, "return"), (HARDCORE, "hardcore_return")):
+    for env, key in ENV_KEYS:
         family: dict[str, Any] = {}
         for arm in COMPARED:
-            other = arms.get(arm, {})
-            a = {s: o[key] for s, o in minsub.items() if o[key] is not None}
-            b = {s: o[key] for s, o in other.items() if o[key] is not None}
-            comparison = paired(a, b)
+            comparison = paired(_values(arms, "minsub", key), _values(arms, arm, key))
             if comparison["n"]:
                 comparison["seeds_needed"] = seeds_needed(comparison["differences"])
                 family[arm] = comparison
@@ -215,13 +235,17 @@ def _against_minsub(arms: dict[str, dict[int, dict[str, Any]]]) -> dict[str, Any
         out["comparisons"][env] = family
     falls = {}
     for arm in COMPARED:
-        a = {s: o["fall_rate"] for s, o in minsub.items()}
-        b = {s: o["fall_rate"] for s, o in arms.get(arm, {}).items()}
+        a, b = _values(arms, "minsub", "fall_rate"), _values(arms, arm, "fall_rate")
         if set(a) & set(b):
             falls[arm] = paired(a, b)
     out["fall_rate"] = falls
     out["family_size"] = {env: len(family) for env, family in out["comparisons"].items()}
     return out
+
+
+def _values(arms: dict[str, dict[int, dict[str, Any]]], arm: str, key: str) -> dict[int, float]:
+    """`arm`'s `key` (a return, a fall rate) per seed, where it has one."""
+    return {s: o[key] for s, o in arms.get(arm, {}).items() if o[key] is not None}
 
 
 def _pool_strength(session: Session, runs: dict[str, StoredRun]) -> dict[int, list[Any]]:
@@ -234,7 +258,7 @@ def _pool_strength(session: Session, runs: dict[str, StoredRun]) -> dict[int, li
         pool = stored.config.pool
         names = [n.name for n in pool.novices] + [d.name for d in pool.demonstrators]
         members = []
-        for member in reference_members(session, stored.run.id):
+        for member in repo.reference_members(session, stored.run.id):
             result = result_against(session, member.model_id, stored)
             members.append(
                 {

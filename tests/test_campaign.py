@@ -28,7 +28,8 @@ class StubCampaign(campaign.Campaign):
 
 
 def _steps(plan: str) -> list[Any]:
-    return [s for s in campaign.PLANS[plan]() if not s.name.startswith("experts/")]
+    # `experts/` export models from the database and `bc` clones a run's R: not here.
+    return [s for s in campaign.PLANS[plan]() if not s.name.startswith(("experts/", "bc"))]
 
 
 @pytest.mark.parametrize("plan", sorted(campaign.PLANS))
@@ -40,7 +41,7 @@ def test_every_step_is_a_valid_config_after_the_runs_it_needs(plan: str, tmp_pat
         assert set(step.after) <= set(names[:i]), step.name
         assert step.workers in (1, 2)
     c = StubCampaign(tmp_path)
-    for step in _steps(plan):  # `experts/` export models from the database: not here
+    for step in _steps(plan):
         table = step.config(c)
         config, _ = load_config(
             preset=table["preset"], overrides={k: v for k, v in table.items() if k != "preset"}

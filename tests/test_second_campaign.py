@@ -82,3 +82,32 @@ def test_a_chains_last_checkpoint_and_the_budgets(numbers: dict[str, Any]) -> No
 def test_the_paired_figure_is_drawn(numbers: dict[str, Any], tmp_path: Path) -> None:
     path = second_campaign.plot_paired(numbers, tmp_path / "paired.png")
     assert path.stat().st_size > 10_000
+
+
+@pytest.mark.slow  # three tiny runs and a clone
+def test_the_clone_arm_is_the_clone_against_its_source_runs_r(tmp_path: Path) -> None:
+    from db.engine import make_engine
+    from orchestrator.loading import build_config
+    from orchestrator.standalone import clone_reference
+    from results.campaign import CLONE
+    from tests.support import drive_inline, tiny_config
+
+    url = f"sqlite:///{tmp_path / 'campaign.db'}"
+    source, state = drive_inline(url, tiny_config(iterations=1, name="minsub/seed=0"), tmp_path)
+    assert state == "done"
+    done, _, _ = clone_reference(make_engine(url), source, tmp_path / "clone", episodes=3)
+    base = tiny_config(iterations=1).model_dump(mode="json")
+    demonstrator = {"name": CLONE, "kind": "sb3", "path": str(done.model)}
+    demonstrator["vecnormalize"] = str(done.vecnormalize)
+    vehicle = build_config(
+        preset="smoke",
+        overrides={**base, "name": "bc/seed=0", "pool": {"demonstrators": [demonstrator]}},
+    )
+    _, state = drive_inline(url, vehicle, tmp_path)
+    assert state == "done"
+    numbers = second_campaign.second_campaign_numbers(make_engine(url))
+    clone, minsub = numbers["arms"]["bc"]["per_seed"][0], numbers["arms"]["minsub"]["per_seed"][0]
+    assert clone["run"] == "bc/seed=0" and clone["model_id"] != minsub["model_id"]
+    assert clone["report_episodes"] == minsub["report_episodes"]
+    walker = numbers["against_minsub"]["comparisons"]["BipedalWalker-v3"]["bc"]
+    assert walker["differences"] == pytest.approx([minsub["return"] - clone["return"]])

@@ -185,7 +185,10 @@ def _copy_in(model: BaseAlgorithm, vecnorm: VecNormalize | None, data: bytes, *,
         norm.apply_to(vecnorm)
 
 
-def _meta(spec: TrainSpec, hyperparams: Mapping[str, Any], timesteps: int) -> dict[str, Any]:
+def artifact_meta(
+    spec: TrainSpec, hyperparams: Mapping[str, Any], timesteps: int
+) -> dict[str, Any]:
+    """What a model artifact says it is (`workers.model_bytes.dump_model`'s `meta`)."""
     return {
         "algo": spec.algo,
         "env_id": spec.env_id,
@@ -215,7 +218,9 @@ def _save_checkpoint(spec: TrainSpec, built: Built, timesteps: int) -> None:
     assert spec.checkpoint_dir is not None
     folder = Path(spec.checkpoint_dir)
     folder.mkdir(parents=True, exist_ok=True)
-    data = dump_model(built.model, built.vecnorm, meta=_meta(spec, built.hyperparams, timesteps))
+    data = dump_model(
+        built.model, built.vecnorm, meta=artifact_meta(spec, built.hyperparams, timesteps)
+    )
     path = folder / f"{_checkpoint_prefix(spec)}{timesteps:012d}.minsub"
     tmp = path.with_suffix(".tmp")
     tmp.write_bytes(data)
@@ -250,7 +255,9 @@ def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput
             elif progress is not None:
                 progress(spec.timesteps, spec.timesteps)
             done = int(built.model.num_timesteps)
-            data = dump_model(built.model, built.vecnorm, meta=_meta(spec, built.hyperparams, done))
+            data = dump_model(
+                built.model, built.vecnorm, meta=artifact_meta(spec, built.hyperparams, done)
+            )
         finally:
             built.venv.close()
     return TrainOutput(
