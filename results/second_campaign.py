@@ -17,7 +17,11 @@ Holm's adjustment over the family of return comparisons on each env, and the see
 t-test would need to see a difference of the size seen. Per arm: the IQM over seeds with its
 bootstrap interval, and the budget (training steps, selection and report episode steps,
 worker-hours, each as the run would cost alone: reused trainings and shared episodes counted).
-Steps that are not done are left out and listed under `missing`.
+The behaviour clones (`bc`, `bc-experts`) are the clone demonstrator of their vehicle run on
+its report episodes against the source run's R; `experts_against_their_clone` pairs the
+expert-pool MinSub with the experts' clone, `td3_against_plain_td3` the td3 run with plain TD3
+(one seed: the differences, no test). Steps that are not done are left out and listed under
+`missing`.
 """
 
 from __future__ import annotations
@@ -81,9 +85,11 @@ def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
             "missing": [n for n in planned if n not in runs],
             "arms": {arm: _arm(session, runs, arm, per_seed) for arm, per_seed in arms.items()},
             "against_minsub": _against_minsub(arms),
-            "experts_against_their_clone": {
-                env: paired(_values(arms, "experts", key), _values(arms, "bc-experts", key))
-                for env, key in ENV_KEYS
+            "experts_against_their_clone": _pair(arms, "experts", "bc-experts"),
+            # One seed each: the differences themselves, no test.
+            "td3_against_plain_td3": {
+                other: _pair(arms, "td3", other)
+                for other in ("td3-plain", "td3-plain-last", "td3-plain-best-return")
             },
             "pool_strength": _pool_strength(session, runs),
         }
@@ -241,6 +247,11 @@ def _against_minsub(arms: dict[str, dict[int, dict[str, Any]]]) -> dict[str, Any
     out["fall_rate"] = falls
     out["family_size"] = {env: len(family) for env, family in out["comparisons"].items()}
     return out
+
+
+def _pair(arms: dict[str, dict[int, dict[str, Any]]], a: str, b: str) -> dict[str, Any]:
+    """Arm `a` against arm `b` on each env's returns, paired by seed (`across_seeds.paired`)."""
+    return {env: paired(_values(arms, a, key), _values(arms, b, key)) for env, key in ENV_KEYS}
 
 
 def _values(arms: dict[str, dict[int, dict[str, Any]]], arm: str, key: str) -> dict[int, float]:
