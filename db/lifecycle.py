@@ -87,8 +87,11 @@ class NewJob:
     """the stored spec (`workers.specs.JobSpec.to_json()`)"""
     training_key: str
     """its identity (`JobSpec.key`): what `reusable_jobs` finds it by"""
-    trains: bool
-    """its spec trains a model (`JobSpec.train` is set): it must agree with its kind's `trains`"""
+
+    @property
+    def trains(self) -> bool:
+        """Its stored spec trains a model (`JobSpec.to_json` marks one that only evaluates)."""
+        return not self.spec.get("evaluate_only", False)
 
 
 class JobKindError(StoredStateError):

@@ -113,9 +113,7 @@ def jobs_of(
     return list(session.scalars(query))
 
 
-def open_jobs(
-    session: Session, run_id: int, *, kind: JobKind | Collection[JobKind]
-) -> list[Job]:
+def open_jobs(session: Session, run_id: int, *, kind: JobKind | Collection[JobKind]) -> list[Job]:
     """The run's jobs of `kind` (or of any of several kinds) not yet settled, by iteration then
     slot."""
     query = (

@@ -52,7 +52,7 @@ def paired(a: Mapping[int, float], b: Mapping[int, float], *, seed: int = 0) -> 
     d = np.asarray([a[s] - b[s] for s in seeds], dtype=float)
     out: dict[str, Any] = {"seeds": seeds, "differences": d.tolist(), "n": len(d)}
     if len(d) == 0:
-        return out | {"mean": None, "ci95": None, "wilcoxon_p": None, "sign_p": None}
+        return out | {"mean": None, "ci95": None, "wilcoxon_p": None, "sign_p": None, "min_p": None}
     nonzero = d[d != 0]
     out["mean"] = float(d.mean())
     out["ci95"] = list(bootstrap_ci95(d, np.mean, seed=seed))

@@ -106,7 +106,7 @@ def new_jobs(
             eval_env_ids=tuple(config.extra_eval_envs),
             parent_model_id=None if parent is None else parent.id,
         )
-        jobs.append(NewJob(slot, seed, spec.to_json(), spec.key(parent_hash), trains=True))
+        jobs.append(NewJob(slot, seed, spec.to_json(), spec.key(parent_hash)))
     add_jobs(session, run_id, kind=kind, iteration=iteration, jobs=jobs)
 
 
@@ -171,8 +171,7 @@ def new_evaluation_jobs(
             eval_env_ids=tuple(config.extra_eval_envs),
             parent_model_id=model.id,
         )
-        key = spec.key(model.artifact_hash)
-        jobs.append(NewJob(slot, seeds[0], spec.to_json(), key, trains=False))
+        jobs.append(NewJob(slot, seeds[0], spec.to_json(), spec.key(model.artifact_hash)))
     add_jobs(session, run_id, kind=kind, iteration=iteration, jobs=jobs)
 
 

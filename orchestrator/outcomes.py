@@ -22,7 +22,7 @@ from db import lifecycle
 from db import repository as repo
 from db.engine import session_scope
 from db.models import Job, Model, utcnow
-from db.states import EpisodePurpose, JobKind, JobState, ModelOrigin
+from db.states import REFERENCE_POOL_KINDS, EpisodePurpose, JobKind, JobState, ModelOrigin
 from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
 from orchestrator.config import ExperimentConfig
 from orchestrator.features import FeatureStore
@@ -69,7 +69,7 @@ class TrackedJob:
     @property
     def label(self) -> str:
         """How people see it in progress bars and messages."""
-        if self.kind in (JobKind.POOL, JobKind.DEMONSTRATOR):
+        if self.kind in REFERENCE_POOL_KINDS:
             return f"{'novice' if self.kind == JobKind.POOL else 'demonstrator'} {self.slot}"
         if self.kind.held_out:
             what = "pool" if self.kind == JobKind.POOL_REPORT else f"t={self.iteration}"

@@ -152,7 +152,7 @@ def clone_reference(
         env_id=config.env_id,
         weights=train_weights(config, {}),
         seed=derive_seed(config.seed, "clone"),
-        timesteps=len(observations),
+        timesteps=1,  # validated (> 0), not trained: the clone's artifact records 0
         algo=config.algo,
         hyperparams=dict(config.hyperparams),
     )

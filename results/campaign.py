@@ -72,8 +72,10 @@ ROLLOUT = 8 * 256  # the quick preset's n_envs x n_steps: PPO trains in whole ro
 CHECKPOINT = 200_000
 EXPERT_STEPS = 5 * 204_800
 TD3_CHECKPOINT = 100_000  # the td3 preset's candidate_timesteps
+ENV_REWARD = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
+"""w = 1 on every feature: the env's own reward (plain PPO, plain TD3, the default expert)."""
 EXPERTS = {
-    "default": {"progress": 1.0, "torque": 1.0, "fall": 1.0},
+    "default": ENV_REWARD,
     "fast": {"progress": 2.0, "torque": 1.0, "fall": 1.0},
     "frugal": {"progress": 1.0, "torque": 2.0, "fall": 1.0},
 }
@@ -138,7 +140,8 @@ class Campaign:
             kind: int(n)
             for kind, n in self.rows(
                 "SELECT j.kind, SUM(m.timesteps) FROM jobs j JOIN models m ON m.id = j.model_id "
-                "WHERE j.run_id = :r AND j.state = 'done' GROUP BY j.kind",
+                "WHERE j.run_id = :r AND j.state = 'done' "
+                "AND j.kind IN ('pool_init', 'candidate', 'final_retrain') GROUP BY j.kind",
                 r=run[0],
             )
         }
@@ -217,8 +220,9 @@ def _minsub(seed: int, **more: Any) -> Callable[[Campaign], Table]:
 
 
 def _ppo(seed: int, **more: Any) -> Callable[[Campaign], Table]:
-    ones = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
-    return lambda c: chain(seed=seed, w0=ones, total=c.total_steps(f"minsub/seed={seed}"), **more)
+    return lambda c: chain(
+        seed=seed, w0=ENV_REWARD, total=c.total_steps(f"minsub/seed={seed}"), **more
+    )
 
 
 def _final_weights(seed: int) -> Callable[[Campaign], Table]:
@@ -297,10 +301,14 @@ def _td3_chain(seed: int) -> Callable[[Campaign], Table]:
     # checkpoints of the preset's candidate size, each continuing the last with a fresh replay
     # buffer as MinSub's iterations do (a cut loses one checkpoint, not the whole training).
     def config(c: Campaign) -> Table:
-        ones = {"progress": 1.0, "torque": 1.0, "fall": 1.0}
         total = c.steps_by_kind(f"td3/seed={seed}")["candidate"]
         return chain(
-            seed=seed, w0=ones, total=total, rollout=1, checkpoint=TD3_CHECKPOINT, preset="td3"
+            seed=seed,
+            w0=ENV_REWARD,
+            total=total,
+            rollout=1,
+            checkpoint=TD3_CHECKPOINT,
+            preset="td3",
         )
 
     return config

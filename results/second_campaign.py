@@ -16,7 +16,8 @@ per-seed differences with a bootstrap interval, the exact Wilcoxon signed-rank a
 Holm's adjustment over the family of return comparisons on each env, and the seeds a paired
 t-test would need to see a difference of the size seen. Per arm: the IQM over seeds with its
 bootstrap interval, and the budget (training steps, selection and report episode steps,
-worker-hours, each as the run would cost alone: reused trainings and shared episodes counted).
+worker-hours, each as the run would cost alone: reused trainings and shared episodes counted;
+not the experts' own trainings, nor a clone's replay and fit: docs/DESIGN-NOTES.md).
 The behaviour clones (`bc`, `bc-experts`) are the clone demonstrator of their vehicle run on
 its report episodes against the source run's R; `experts_against_their_clone` pairs the
 expert-pool MinSub with the experts' clone, `td3_against_plain_td3` the td3 run with plain TD3
@@ -42,12 +43,11 @@ from figures import HARDCORE, StoredRun, done_runs, read_only, result_against
 
 from db import repository as repo
 from db.models import Episode, Iteration, Job, Model
-from db.states import EpisodePurpose, JobKind, JobState
+from db.states import TRAINING_KINDS, EpisodePurpose, JobKind, JobState
 from orchestrator.across_seeds import holm, iqm_ci, paired, seeds_needed
 
 WALKER = "BipedalWalker-v3"
-RUN_ARMS = ("minsub", "ppo", "iteration-0", "frozen", "final-weights", "experts", "td3")
-CHECKPOINT_ARMS = {"ppo": "ppo", "td3-plain": "td3-plain"}  # chains: rule, last, best return
+CHECKPOINT_ARMS = {"ppo", "td3-plain"}  # chains: the rule's pick, the last, the best return
 COMPARED = (
     "ppo",
     "ppo-last",
@@ -61,7 +61,6 @@ COMPARED = (
 CLONES = {"bc": "minsub", "bc-experts": "experts"}
 """The clone arms and whose R each clones (`results/campaign.py`'s vehicle runs)."""
 ENV_KEYS = ((WALKER, "return"), (HARDCORE, "hardcore_return"))
-TRAININGS = (JobKind.POOL, JobKind.CANDIDATE, JobKind.FINAL)
 
 
 def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
@@ -86,7 +85,7 @@ def second_campaign_numbers(engine: Engine) -> dict[str, Any]:
             "arms": {arm: _arm(session, runs, arm, per_seed) for arm, per_seed in arms.items()},
             "against_minsub": _against_minsub(arms),
             "experts_against_their_clone": _pair(arms, "experts", "bc-experts"),
-            # One seed each: the differences themselves, no test.
+            # One seed each: read the difference (a test of one pair says nothing).
             "td3_against_plain_td3": {
                 other: _pair(arms, "td3", other)
                 for other in ("td3-plain", "td3-plain-last", "td3-plain-best-return")
@@ -194,7 +193,7 @@ def _budget(session: Session, stored: StoredRun) -> dict[str, float]:
         session.execute(
             select(Job.kind, func.sum(Model.timesteps))
             .join(Job, Job.model_id == Model.id)
-            .where(Job.run_id == run_id, Job.state == JobState.DONE, Job.kind.in_(TRAININGS))
+            .where(Job.run_id == run_id, Job.state == JobState.DONE, Job.kind.in_(TRAINING_KINDS))
             .group_by(Job.kind)
         ).all()
     )
@@ -302,8 +301,9 @@ def plot_paired(numbers: dict[str, Any], path: Path) -> Path:
             low, high = c["ci95"]
             ax.errorbar(c["mean"], y, xerr=[[c["mean"] - low], [high - c["mean"]]], fmt="D",
                         color="tab:blue", capsize=4, zorder=4)  # fmt: skip
-            needed = c["seeds_needed"]
-            ax.annotate(f"n={c['n']}, p={c['wilcoxon_p']:.2f}, needs {needed or '-'}",
+            needed, p = c["seeds_needed"], c["wilcoxon_p"]
+            shown = "-" if p is None else f"{p:.2f}"  # None: every difference is 0
+            ax.annotate(f"n={c['n']}, p={shown}, needs {needed or '-'}",
                         (1.0, y), xycoords=("axes fraction", "data"), xytext=(4, 0),
                         textcoords="offset points", va="center", fontsize=8)  # fmt: skip
         ax.axvline(0, color="black", lw=0.8)

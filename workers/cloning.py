@@ -24,11 +24,9 @@ import numpy as np
 import torch
 
 from workers.batched import BatchedPolicy
-from workers.envs import make
 from workers.model_bytes import LoadedModel, NormStats, dump_model
-from workers.rollout import rollouts
 from workers.specs import TrainSpec
-from workers.training import artifact_meta, build_model, single_thread
+from workers.training import artifact_meta, build_model, evaluate, single_thread
 
 
 @dataclass(frozen=True)
@@ -43,31 +41,35 @@ class CloneSettings:
     """Adam's step size"""
 
 
+class _Recording(BatchedPolicy):
+    """The policy, keeping every observation it is asked about and the action it gives."""
+
+    def __init__(self, loaded: LoadedModel) -> None:
+        super().__init__(loaded)
+        self.observations: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = super().__call__(obs)
+        self.observations.append(np.array(obs, dtype=np.float64))
+        self.actions.append(np.array(action, dtype=np.float64))
+        return action
+
+
 def demonstrations(
     models: Sequence[LoadedModel], env_id: str, seeds: Sequence[int]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Every model's deterministic episode on each seed of `seeds` (side by side, one env per
-    episode, as `workers.training.evaluate` runs them): the raw observations `(N, obs_dim)` each
-    step saw and the actions `(N, action_dim)` taken, N the steps of all the episodes."""
-    observations: list[np.ndarray] = []
-    actions: list[np.ndarray] = []
-    with single_thread():
-        for loaded in models:
-            policy = BatchedPolicy(loaded)
-
-            def recorded(obs: np.ndarray, policy: BatchedPolicy = policy) -> np.ndarray:
-                action = policy(obs)
-                observations.append(np.array(obs, dtype=np.float64))
-                actions.append(np.array(action, dtype=np.float64))
-                return action
-
-            envs = [make(env_id) for _ in seeds]
-            try:
-                rollouts(recorded, envs, env_id, [int(s) for s in seeds])
-            finally:
-                for env in envs:
-                    env.close()
-    return np.concatenate(observations), np.concatenate(actions)
+    """Every model's deterministic episode on each seed of `seeds`, run as
+    `workers.training.evaluate` runs them (side by side, one env per episode): the raw
+    observations `(N, obs_dim)` each step saw and the actions `(N, action_dim)` taken, N the
+    steps of all the episodes."""
+    recorded = [_Recording(loaded) for loaded in models]
+    for policy in recorded:
+        evaluate(policy, env_id, seeds)
+    return (
+        np.concatenate([o for p in recorded for o in p.observations]),
+        np.concatenate([a for p in recorded for a in p.actions]),
+    )
 
 
 def clone(
@@ -77,10 +79,10 @@ def clone(
     settings: CloneSettings = CloneSettings(),
 ) -> bytes:
     """The model artifact of a `spec.algo` (PPO) policy built as `spec` builds one (env,
-    hyperparameters, seed; `spec.timesteps` is recorded, not trained), its observation
-    normalisation set to the demonstrations' mean and variance and its deterministic action
-    fitted to `actions` `(N, action_dim)` on `observations` `(N, obs_dim)` by mean squared error,
-    minibatches drawn from `spec.seed`."""
+    hyperparameters, seed; nothing is trained on the env: the artifact says 0 timesteps), its
+    observation normalisation set to the demonstrations' mean and variance and its
+    deterministic action fitted to `actions` `(N, action_dim)` on `observations`
+    `(N, obs_dim)` by mean squared error, minibatches drawn from `spec.seed`."""
     if spec.algo != "ppo":
         raise ValueError(f"clone: PPO's Gaussian actor only, not {spec.algo!r}")
     with single_thread():
@@ -97,7 +99,7 @@ def clone(
                 fitted.apply_to(built.vecnorm)
                 x = fitted.normalize_obs(observations)
             _fit(built.model.policy, x, actions, seed=spec.seed, settings=settings)
-            meta = artifact_meta(spec, built.hyperparams, spec.timesteps) | {
+            meta = artifact_meta(spec, built.hyperparams, 0) | {
                 "cloned_from_pairs": len(observations)
             }
             return dump_model(built.model, built.vecnorm, meta=meta)

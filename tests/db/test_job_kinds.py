@@ -117,10 +117,11 @@ def test_a_job_whose_spec_disagrees_with_its_kind_is_refused(url: str, kind: Job
         run = Run(state=RunState.CREATED, config={}, seed=0, env_id="e", features=[], versions={})
         session.add(run)
         session.flush()
-        wrong = NewJob(0, 0, {}, "key", trains=not kind.trains)
+        # The stored specs of `workers.specs.JobSpec.to_json`, a training's and an evaluation's.
+        wrong = NewJob(0, 0, EVALUATES if kind.trains else TRAINS, "key")
         with pytest.raises(JobKindError, match=str(kind)):
             add_jobs(session, run.id, kind=kind, iteration=0, jobs=[wrong])
-        right = NewJob(0, 0, {}, "key", trains=kind.trains)
+        right = NewJob(0, 0, TRAINS if kind.trains else EVALUATES, "key")
         assert [
             j.kind for j in add_jobs(session, run.id, kind=kind, iteration=0, jobs=[right])
         ] == [kind]

@@ -59,7 +59,7 @@ def _model(session: Session, run: Run, job: Job | None = None) -> Model:
 
 
 def _jobs(session: Session, run: Run, keys: list[str], iteration: int = 0) -> list[Job]:
-    jobs = [NewJob(slot, 100 + slot, {"k": key}, key, trains=True) for slot, key in enumerate(keys)]
+    jobs = [NewJob(slot, 100 + slot, {"k": key}, key) for slot, key in enumerate(keys)]
     return lifecycle.add_jobs(
         session, run.id, kind=JobKind.CANDIDATE, iteration=iteration, jobs=jobs
     )

@@ -1,6 +1,6 @@
 """Behaviour cloning of a run's R (`minsub-orch clone`, `workers.cloning`): the clone acts like
-the demonstrations it was fitted to, is the same file every time, and joins a run as an `sb3`
-demonstrator."""
+the demonstrations it was fitted to, is the same file every time, and is a valid `sb3`
+demonstrator of a run config (a run with it: tests/test_second_campaign.py)."""
 
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ def test_cloning_again_writes_the_same_files(finished: tuple[str, Path]) -> None
     assert digests[0] == digests[1]
 
 
-def test_the_clone_joins_a_run_as_an_sb3_demonstrator(finished: tuple[str, Path]) -> None:
+def test_the_clone_is_a_valid_sb3_demonstrator_of_a_run_config(finished: tuple[str, Path]) -> None:
     url, folder = finished
     done, _, _ = clone_reference(make_engine(url), 1, folder / "joins", episodes=2)
     base = tiny_config(iterations=1)

@@ -25,7 +25,7 @@ from sqlalchemy import Engine, select
 from db.engine import make_engine, session_scope
 from db.models import Iteration, Job, Run
 from db.schema import upgrade
-from db.states import IterationState, JobKind, JobState, RunState
+from db.states import TRAINING_KINDS, IterationState, JobState, RunState
 from orchestrator import coordinator as coordinator_module
 from orchestrator.artifacts import run_folder
 from orchestrator.config import ExperimentConfig, config_to_toml
@@ -324,7 +324,7 @@ def test_trained_jobs_log_sb3_under_the_run_and_a_run_without_trackers_reuses_th
     tb = tensorboard_folder(run_folder(storage, run_id))
     with session_scope(engine) as s:
         trained = s.scalars(
-            select(Job).where(Job.run_id == run_id, Job.kind != JobKind.REPORT)
+            select(Job).where(Job.run_id == run_id, Job.kind.in_(TRAINING_KINDS))
         ).all()
         assert all(j.state == JobState.DONE for j in trained) and len(trained) == 5
         trained_ids = {j.id for j in trained}
@@ -535,5 +535,5 @@ def test_launch_killed_with_sigkill_then_resume_continues_both_trackers(
     assert sorted(a.path for a in artifacts) == ["best.gif", "plot.png"]
     assert (run_folder(storage, 1) / "best.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     with session_scope(engine) as s:
-        trained = s.scalars(select(Job.id).where(Job.kind != JobKind.REPORT)).all()
+        trained = s.scalars(select(Job.id).where(Job.kind.in_(TRAINING_KINDS))).all()
     assert {f"job-{i}" for i in trained} <= {p.name for p in folder.iterdir()}

@@ -32,9 +32,7 @@ def upgrade() -> None:
     # The stored spec says whether a job trains (`workers.specs.JobSpec.to_json`).
     evaluated = [job_id for job_id, spec in pool if spec.get("evaluate_only")]
     if evaluated:
-        bind.execute(
-            sa.update(_jobs).where(_jobs.c.id.in_(evaluated)).values(kind="demonstrator")
-        )
+        bind.execute(sa.update(_jobs).where(_jobs.c.id.in_(evaluated)).values(kind="demonstrator"))
     bind.execute(
         sa.update(_jobs)
         .where(_jobs.c.kind == "report", _jobs.c.iteration == -1)
