@@ -59,6 +59,8 @@ COMPARED = (
     "bc",
 )
 CLONES = {"bc": "minsub", "bc-experts": "experts"}
+BOUGHT_WITH = {"final-weights": "minsub"}
+"""Arms whose run uses what another run bought (the final weights), and that run's arm."""
 """The clone arms and whose R each clones (`results/campaign.py`'s vehicle runs)."""
 ENV_KEYS = ((WALKER, "return"), (HARDCORE, "hardcore_return"))
 
@@ -169,7 +171,7 @@ def _arm(
 ) -> dict[str, Any]:
     budgets = {s: _budget(session, runs[o["run"]]) for s, o in sorted(per_seed.items())}
     hardcore = [o["hardcore_return"] for o in per_seed.values() if o["hardcore_return"] is not None]
-    return {
+    out: dict[str, Any] = {
         "seeds": sorted(per_seed),
         "per_seed": dict(sorted(per_seed.items())),
         "return_iqm": iqm_ci([o["return"] for o in per_seed.values()]),
@@ -180,6 +182,13 @@ def _arm(
             for key in next(iter(budgets.values()))
         },
     }
+    if arm in BOUGHT_WITH:
+        # The weights it trains under cost the source run: as a recipe it costs both.
+        sources = {s: runs.get(f"{BOUGHT_WITH[arm]}/seed={s}") for s in per_seed}
+        out["source_budget_per_seed"] = {
+            s: _budget(session, source) for s, source in sorted(sources.items()) if source
+        }
+    return out
 
 
 def _budget(session: Session, stored: StoredRun) -> dict[str, float]:

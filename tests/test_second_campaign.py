@@ -68,6 +68,9 @@ def test_a_chains_last_checkpoint_and_the_budgets(numbers: dict[str, Any]) -> No
         assert spent <= ppo[seed]["learner_training_steps"] < spent + 10 * 2048
         assert ppo[seed]["pool_training_steps"] == minsub[seed]["pool_training_steps"]
         assert ppo[seed]["report_episode_steps"] > 0 and ppo[seed]["worker_hours"] > 0
+    # Control (b)'s weights were bought by the MinSub run of its seed: its source budget.
+    final = arms["final-weights"]
+    assert final["source_budget_per_seed"] == {s: minsub[s] for s in final["seeds"]}
     strength = numbers["pool_strength"]
     assert sorted(strength) == [0, 1, 2, 3, 4]
     assert [m["name"] for m in strength[0]] == [
