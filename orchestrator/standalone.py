@@ -21,10 +21,14 @@ from orchestrator.artifacts import (
     write_artifact,
     written,
 )
+from orchestrator.config import ExperimentConfig
 from orchestrator.demonstrators import NO_POLICY
+from orchestrator.jobs import train_weights
 from orchestrator.outcomes import episode_rows
-from orchestrator.seeding import eval_seeds
+from orchestrator.seeding import derive_seed, eval_seeds
+from workers.cloning import clone, demonstrations
 from workers.export import Exported, check_format, export_model
+from workers.model_bytes import load_model
 from workers.render import render_frames, video_format, write_video
 from workers.training import TrainSpec, evaluate, train
 
@@ -130,12 +134,6 @@ def clone_reference(
     pairs and the members cloned. Reads the database only.
 
     Raises `LookupError` for an unknown run or one whose R is not all there yet."""
-    from orchestrator.config import ExperimentConfig
-    from orchestrator.jobs import train_weights
-    from orchestrator.seeding import derive_seed
-    from workers.cloning import clone, demonstrations
-    from workers.model_bytes import load_model
-
     with session_scope(engine) as session:
         run = repo.get_run(session, run_id)
         config = ExperimentConfig.model_validate(run.config)
