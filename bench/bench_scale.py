@@ -12,9 +12,10 @@ repeat and each plan (interleaved), a fresh database and one run, at most W task
 Per iteration it prints the wall time over (sum of task times / W), the results per second, the
 dispatch latency (from `_start` returning to the task's start in its worker), the latency from
 a task's end (its worker's clock, `jobs.worker_finished_at`) to its result committed, the
-coordinator's time per result (`JobRunner._store`) and per submission (`JobRunner._start`; the
-reuse lookup, one query per batch of submissions, is outside it), timed by wrappers set here,
-and the coordinator thread's CPU time per result.
+coordinator's time per result (`JobRunner._store`: one transaction for the outcomes of one wait,
+shared between them) and per submission (`JobRunner._start`, with its share of the transaction
+that marks a batch of submissions running; the reuse lookup, one query per batch, is outside
+it), timed by wrappers set here, and the coordinator thread's CPU time per result.
 
     python bench/bench_scale.py --runs 2,2,20,2 16,16,20,2 64,64,20,2 --repeats 3
     python bench/bench_scale.py --runs 2,1024,0.001,1 16,1024,0.001,1 64,1024,2,1 \
@@ -36,7 +37,7 @@ import shutil
 import statistics
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,27 +109,37 @@ class Timings:
     """each `JobRunner.run` call, in order: the pool, then one per iteration, then the end"""
 
     def wrap(self, runner: Any) -> None:
-        """Time `runner`'s `_store` and `_start` (a reuse or a submission) per job, and each
-        `run` (a stage)."""
-        start: Callable[..., bool] = runner._start
-        store: Callable[[TaskOutcome], Any] = runner._store
+        """Time `runner`'s `_start` (a reuse or a submission) per job, with its share of the
+        transaction that marks its batch's submissions running, its `_store` per result (its
+        share of the transaction that stores one wait's outcomes), and each `run` (a stage)."""
+        start: Callable[..., str | None] = runner._start
+        started: Callable[[Sequence[tuple[Any, str]]], None] = runner.writer.started
+        store: Callable[[Sequence[TaskOutcome], set[int]], None] = runner._store
         run: Callable[..., None] = runner.run
         self.seconds["_start"], self.seconds["_store"] = {}, {}
 
-        def timed_start(job: Any, *args: Any) -> bool:
+        def timed_start(job: Any, *args: Any) -> str | None:
             began = time.perf_counter()
-            reused = start(job, *args)
+            task_id = start(job, *args)
             self.seconds["_start"][job.job_id] = time.perf_counter() - began
-            self.submitted[job.job_id] = time.time()
-            return reused
+            return task_id
 
-        def timed_store(outcome: TaskOutcome) -> Any:
+        def timed_started(submitted: Sequence[tuple[Any, str]]) -> None:
             began = time.perf_counter()
-            state = store(outcome)
-            self.seconds["_store"][outcome.key] = time.perf_counter() - began
-            self.latency[outcome.key] = time.time() - outcome.finished_at
-            self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
-            return state
+            started(submitted)
+            share = (time.perf_counter() - began) / len(submitted)
+            for job, _ in submitted:
+                self.seconds["_start"][job.job_id] += share
+                self.submitted[job.job_id] = time.time()
+
+        def timed_store(outcomes: Sequence[TaskOutcome], waiting: set[int]) -> None:
+            began = time.perf_counter()
+            store(outcomes, waiting)
+            share, now = (time.perf_counter() - began) / len(outcomes), time.time()
+            for outcome in outcomes:
+                self.seconds["_store"][outcome.key] = share
+                self.latency[outcome.key] = now - outcome.finished_at
+                self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
 
         def timed_run(*args: Any, **kwargs: Any) -> None:
             cpu, stored = time.thread_time(), len(self.latency)
@@ -136,6 +147,7 @@ class Timings:
             self.stages.append(Stage(time.thread_time() - cpu, len(self.latency) - stored))
 
         runner._start, runner._store, runner.run = timed_start, timed_store, timed_run
+        runner.writer.started = timed_started
 
     def wrap_update(self, coordinator: Any) -> None:
         apply: Callable[..., None] = coordinator._apply_update

@@ -1,9 +1,10 @@
 """Engines, the one session scope for writes, and the read-only connection for queries.
 
 SQLite gets WAL, a busy timeout and foreign keys (docs/ARCHITECTURE.md, "Which table is written
-where"); any other SQLAlchemy URL is used as given, with `pool_pre_ping`, and a transaction on it
-waits up to `RECONNECT_FOR` for a server that cannot be reached (docs/DESIGN-NOTES.md, "A
-database that fails").
+where"), and its transactions are SQLAlchemy's, not the driver's (`make_engine`); any other
+SQLAlchemy URL is used as given, with `pool_pre_ping`, and a transaction on it waits up to
+`RECONNECT_FOR` for a server that cannot be reached (docs/DESIGN-NOTES.md, "A database that
+fails").
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import orjson
-from sqlalchemy import Engine, create_engine, event, exc
+from sqlalchemy import Connection, Engine, create_engine, event, exc
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
@@ -70,10 +71,38 @@ def _sqlite_pragmas(dbapi_conn: sqlite3.Connection, _record: Any) -> None:
     cursor.close()
 
 
+def _sqlite_no_driver_transactions(dbapi_conn: sqlite3.Connection, _record: Any) -> None:
+    # pysqlite opens a transaction itself, only before an INSERT, UPDATE or DELETE: a SAVEPOINT
+    # before the first of those would begin (and its RELEASE commit) the transaction instead.
+    # `_sqlite_begin_before_a_write` opens it, before a SAVEPOINT too.
+    dbapi_conn.isolation_level = None
+
+
+_WRITES = ("INSERT", "UPDATE", "DELETE", "REPLACE", "SAVEPOINT")
+
+
+def _sqlite_begin_before_a_write(
+    _conn: Connection, cursor: Any, statement: str, *_args: Any
+) -> None:
+    """Begin SQLite's transaction before its first write or savepoint, as the driver would
+    before the first write, taking the write lock at once (waiting up to the busy timeout).
+    Reads before it run outside a transaction, as with the driver's handling: a transaction
+    that read, then writes after another connection committed, would fail at once with
+    SQLITE_BUSY (a stale snapshot), which the busy timeout does not wait out."""
+    dbapi_conn = cursor.connection
+    if not dbapi_conn.in_transaction and statement.lstrip()[:9].upper().startswith(_WRITES):
+        dbapi_conn.execute("BEGIN IMMEDIATE")
+
+
 def make_engine(url: str | None = None, *, wal: bool = True) -> Engine:
     """A read-write engine for `url` (see `resolve_url`). `wal=False` for a reader: the journal
     mode is written into the SQLite file, which a reading command must leave as it is (a
-    committed results database, the single portable file of `db export`)."""
+    committed results database, the single portable file of `db export`).
+
+    On SQLite the driver's own transaction handling is off and the engine begins a transaction
+    before the first write or SAVEPOINT (`_sqlite_begin_before_a_write`), so that savepoints
+    (`Session.begin_nested`) work as on a server; everything else is as the driver does it
+    (reads and DDL outside a transaction until the first write)."""
     resolved = resolve_url(url)
     if is_sqlite(resolved):
         database = make_url(resolved).database
@@ -88,6 +117,8 @@ def make_engine(url: str | None = None, *, wal: bool = True) -> Engine:
         if wal:
             event.listen(engine, "connect", _sqlite_wal)
         event.listen(engine, "connect", _sqlite_pragmas)
+        event.listen(engine, "connect", _sqlite_no_driver_transactions)
+        event.listen(engine, "before_cursor_execute", _sqlite_begin_before_a_write)
         return engine
     return create_engine(
         resolved, pool_pre_ping=True, json_serializer=_dumps, json_deserializer=orjson.loads

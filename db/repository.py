@@ -25,7 +25,7 @@ from sqlalchemy import (
     tuple_,
     update,
 )
-from sqlalchemy.orm import InstrumentedAttribute, Session
+from sqlalchemy.orm import InstrumentedAttribute, Session, defer
 
 from db.models import (
     Demonstrator,
@@ -159,9 +159,13 @@ def trained_steps(session: Session, run_id: int) -> int:
     return int(session.scalar(query) or 0)
 
 
-def jobs_by_id(session: Session, job_ids: Collection[int]) -> list[Job]:
-    """The jobs `job_ids`, in one query; each must exist."""
-    jobs = list(session.scalars(select(Job).where(Job.id.in_(list(job_ids)))))
+def jobs_by_id(session: Session, job_ids: Collection[int], *, specs: bool = True) -> list[Job]:
+    """The jobs `job_ids`, in one query; each must exist. `specs=False` leaves their specs
+    unread until used (a state change needs none; a stage's specs are most of its rows)."""
+    query = select(Job).where(Job.id.in_(list(job_ids)))
+    if not specs:
+        query = query.options(defer(Job.spec))
+    jobs = list(session.scalars(query))
     if missing := set(job_ids) - {job.id for job in jobs}:
         raise StoredStateError(f"jobs {sorted(missing)} do not exist in this database")
     return jobs

@@ -127,5 +127,10 @@ class FeatureStore:
         episodes = written.get(key) if written is not None else None
         if episodes is None:
             episodes = repo.episodes_of(session, [model.id], self.env_id)
-        model.features = self.space.as_dict(self.space.normalised(episodes).mean(axis=0))
-        model.return_mean = float(episodes.returns.mean())
+        model.features, model.return_mean = self.description(episodes)
+
+    def description(self, episodes: EpisodeTable) -> tuple[dict[str, float], float]:
+        """A model's mean normalised features (by name) and mean env return, from its selection
+        episodes on the run's env (what `describe` stores)."""
+        features = self.space.as_dict(self.space.normalised(episodes).mean(axis=0))
+        return features, float(episodes.returns.mean())

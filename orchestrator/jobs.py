@@ -254,44 +254,63 @@ class JobRunner:
         dispatcher = self.dispatcher
         while waiting:
             self._fill(waiting)
-            for outcome in dispatcher.wait(self.poll_interval):
-                held = self._held[outcome.key]
-                held.in_flight = False
-                state = self._store(outcome)
-                if state == JobState.DONE:
-                    self._settled(held, waiting, ok=True)
-                    continue
-                retry = state == JobState.PENDING
-                message = f"{outcome.error} ({'retrying' if retry else 'giving up'})"
-                if not retry:
-                    self._settled(held, waiting, ok=False, message=message)
-                    continue
-                self.observer.job_finished(outcome.key, held.job.label, ok=False, message=message)
-                (self._queue_later if held.background else self._queue_first).append(outcome.key)
+            if outcomes := dispatcher.wait(self.poll_interval):
+                self._store(outcomes, waiting)
             for key, (done, total, _) in dispatcher.progress().items():
                 if (running := self._held.get(key)) is not None and running.in_flight:
                     self.observer.job_progress(key, running.job.label, done, total)
             self.heartbeat()
 
+    def _store(self, outcomes: Sequence[TaskOutcome], waiting: set[int]) -> None:
+        """Store the outcomes of one wait in one transaction (`OutcomeWriter.store`), then
+        settle or requeue each job; an outcome that could not be stored is raised once the
+        others are settled."""
+        for outcome in outcomes:
+            self._held[outcome.key].in_flight = False
+        stored = self.writer.store([(self._held[o.key].job, o) for o in outcomes])
+        for outcome in outcomes:
+            if (state := stored.states.get(outcome.key)) is None:
+                continue
+            held = self._held[outcome.key]
+            if state == JobState.DONE:
+                self._settled(held, waiting, ok=True)
+                continue
+            retry = state == JobState.PENDING
+            message = f"{outcome.error} ({'retrying' if retry else 'giving up'})"
+            if not retry:
+                self._settled(held, waiting, ok=False, message=message)
+                continue
+            self.observer.job_finished(outcome.key, held.job.label, ok=False, message=message)
+            (self._queue_later if held.background else self._queue_first).append(outcome.key)
+        if stored.error is not None:
+            raise stored.error
+
     def _fill(self, waiting: set[int]) -> None:
         """Reuse or submit queued jobs until every worker is busy or nothing is queued, looking
-        up the earlier trainings of as many jobs as there are free workers in one query."""
+        up the earlier trainings of as many jobs as there are free workers in one query, and
+        marking those submitted running in one transaction."""
         dispatcher = self.dispatcher
         while (free := dispatcher.workers - dispatcher.in_flight) > 0 and (
             batch := self._take(free)
         ):
             keys = {k for j in batch if (k := j.training_key) is not None and not j.remake}
             found = self.writer.reusable(keys) if self.config.reuse_trainings and keys else {}
-            for job in batch:
-                if not self._start(job, found):
-                    self._held[job.job_id].in_flight = True
-                    continue
-                # The first done job of its key for the jobs after it if older than the one it
-                # reused, as a lookup of their own would find.
-                key = job.training_key
-                if key is not None:
-                    found[key] = min(found[key], job.job_id)
-                self._settled(self._held[job.job_id], waiting, ok=True, reused=True)
+            submitted: list[tuple[TrackedJob, str]] = []
+            try:
+                for job in batch:
+                    if (task_id := self._start(job, found)) is not None:
+                        self._held[job.job_id].in_flight = True
+                        submitted.append((job, task_id))
+                        continue
+                    # The first done job of its key for the jobs after it if older than the one
+                    # it reused, as a lookup of their own would find.
+                    key = job.training_key
+                    if key is not None:
+                        found[key] = min(found[key], job.job_id)
+                    self._settled(self._held[job.job_id], waiting, ok=True, reused=True)
+            finally:  # what was submitted is running, whatever stopped the batch
+                if submitted:
+                    self.writer.started(submitted)
 
     def _take(self, count: int) -> list[TrackedJob]:
         """Up to `count` queued jobs, first those of the stage, then the background ones."""
@@ -312,12 +331,12 @@ class JobRunner:
         if ok:
             failpoint(f"{job.kind}_job_stored")
 
-    def _start(self, job: TrackedJob, found: Mapping[str, int]) -> bool:
+    def _start(self, job: TrackedJob, found: Mapping[str, int]) -> str | None:
         """Store what the same job done before (`found`, by training key) produced as this
-        job's, or else submit it. Returns whether it was reused."""
+        job's, or else submit it. Returns the task id of a submission, None for a reuse."""
         done_id = None if job.training_key is None or job.remake else found.get(job.training_key)
         if done_id is not None and self.writer.reuse(job, done_id):
-            return True
+            return None
         parent_id = job.spec.parent_model_id
         parent_ref = None if parent_id is None else self._shared(parent_id)
         # Absolute: a Ray worker's working directory is its node's (`ray start`'s), not ours.
@@ -333,8 +352,7 @@ class JobRunner:
                 tensorboard_dir=logs,
             )
             spec = dataclasses.replace(spec, train=train)
-        self.writer.started(job, self.dispatcher.submit(job.job_id, spec, parent_ref))
-        return False
+        return self.dispatcher.submit(job.job_id, spec, parent_ref)
 
     def _shared(self, model_id: int) -> object:
         """The dispatcher's handle to model `model_id`'s artifact, read and its hash checked
@@ -345,7 +363,3 @@ class JobRunner:
             data = self.writer.artifact(model_id)
             self._last_shared = model_id, self.dispatcher.share(model_id, data)
         return self._last_shared[1]
-
-    def _store(self, outcome: TaskOutcome) -> JobState:
-        """Store one task's outcome (`OutcomeWriter.store`); returns the job's new state."""
-        return self.writer.store(self._held[outcome.key].job, outcome)

@@ -1,6 +1,12 @@
 """What happens to a job, written down: loaded for the runner, reused, submitted, its result
-stored, or its attempt failed. Each write is one transaction, and every state change goes
-through the storage contract (`db.lifecycle`); `orchestrator.jobs.JobRunner` decides when.
+stored, or its attempt failed. Every state change goes through the storage contract
+(`db.lifecycle`); `orchestrator.jobs.JobRunner` decides when.
+
+The submissions of one batch are marked running in one transaction, and the outcomes one wait
+returns are stored in one transaction, each in a savepoint of its own: an outcome that fails to
+store (a training without a model, a remake that made another model, an artifact the disk
+refuses) rolls back only itself, and the others commit (docs/DESIGN-NOTES.md, "One commit per
+wait").
 
 A job is read from its row once, as a `TrackedJob` (its typed `JobSpec`, never the JSON dict),
 and the runner keeps that one record while the job is queued or in flight.
@@ -9,13 +15,14 @@ and the runner keeps that one record while the job is queued or in flight.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine
+from sqlalchemy import Engine, exc, insert, select, update
 from sqlalchemy.orm import Session
 
 from db import lifecycle
@@ -159,9 +166,12 @@ class OutcomeWriter:
             model = repo.get_model(session, model_id)
             return read_artifact(Path(model.artifact_path), model.artifact_hash)
 
-    def started(self, job: TrackedJob, task_id: str) -> None:
+    def started(self, submitted: Sequence[tuple[TrackedJob, str]]) -> None:
+        """Jobs submitted, each as its task id: running, in one transaction."""
         with session_scope(self.engine) as session:
-            lifecycle.start_job(repo.get_job(session, job.job_id), task_id=task_id)
+            rows = _rows(session, [job.job_id for job, _ in submitted])
+            for job, task_id in submitted:
+                lifecycle.start_job(rows[job.job_id], task_id=task_id)
 
     def reuse(self, job: TrackedJob, done_id: int) -> bool:
         """Store what job `done_id` (done before, in this or another run, with the same
@@ -201,49 +211,72 @@ class OutcomeWriter:
         self.log.info("job %s reused job %s", job.job_id, done_id)
         return True
 
-    def store(self, job: TrackedJob, outcome: TaskOutcome) -> JobState:
-        """Store one task's outcome in one transaction; returns the job's new state (`done`,
-        `pending` for a retry, or `failed`)."""
-        result = outcome.result
-        path = None
-        if result is not None and result.model is not None and result.model_hash is not None:
-            path = write_artifact(self.storage, result.model, result.model_hash)
+    def store(self, outcomes: Sequence[tuple[TrackedJob, TaskOutcome]]) -> StoredOutcomes:
+        """Store the outcomes of one wait in one transaction, each in a savepoint (module
+        docstring). Returns the new state of each stored job (`done`, `pending` for a retry, or
+        `failed`) and the first error of those that were not stored, which the caller raises
+        once it has settled the others; a failed commit raises and stores none."""
+        states: dict[int, JobState] = {}
+        errors: list[Exception] = []
         with session_scope(self.engine) as session:
-            row = repo.get_job(session, outcome.key)
-            row.host, row.node_id = outcome.host, outcome.node_id
-            row.finished_at = utcnow()
-            row.worker_started_at = _utc(outcome.started_at)
-            row.worker_finished_at = _utc(outcome.finished_at)
-            if result is None:
-                self.log.warning(
-                    "job %s attempt %s failed: %s", row.id, row.attempts, outcome.error
-                )
-                return lifecycle.fail_attempt(
-                    row,
-                    error=outcome.error,
-                    traceback=outcome.traceback,
-                    log_tail=outcome.log_tail,
-                    max_attempts=self.config.max_attempts,
-                )
-            row.train_seconds, row.eval_seconds = result.train_seconds, result.eval_seconds
-            row.resumed_from = result.resumed_from
-            if job.evaluates:
-                evaluated = repo.get_model(session, _parent_id(job))
-                rows = episode_rows(evaluated.id, result.episodes, self._seeds(job), job.purpose)
-                repo.add_episodes(session, rows)
-                self._settle(session, row, job, evaluated)
-                return row.state
-            if path is None or result.model_hash is None:
-                raise repo.StoredStateError(f"job {row.id}: a training returned no model")
-            if job.remake:
-                made = repo.get_model(session, _made_id(row))
-                return self._remade(row, made, result.model_hash, path)
-            model = self._add_model(
-                session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
+            rows = _rows(session, [outcome.key for _, outcome in outcomes])
+            trained: list[_Trained] = []
+            for job, outcome in outcomes:
+                row = rows[job.job_id]
+                with _kept_apart(self.log, job, errors):
+                    path = _written_artifact(self.storage, outcome)
+                    if path is not None and not job.evaluates and not job.remake:
+                        trained.append(_Trained(job, row, outcome, path))
+                        continue
+                    with session.begin_nested():
+                        states[job.job_id] = self._store(session, row, job, outcome, path)
+            if trained:
+                try:
+                    with session.begin_nested():
+                        new = _store_new_models(session, trained, self.run_id, self.features)
+                    states.update(new)
+                except exc.OperationalError:
+                    raise
+                except Exception:  # one of them: find it, keeping the others
+                    for one in trained:
+                        with _kept_apart(self.log, one.job, errors), session.begin_nested():
+                            states[one.job.job_id] = self._store(
+                                session, one.row, one.job, one.outcome, one.path
+                            )
+        return StoredOutcomes(states, errors[0] if errors else None)
+
+    def _store(
+        self, session: Session, row: Job, job: TrackedJob, outcome: TaskOutcome, path: Path | None
+    ) -> JobState:
+        """One outcome, its model's artifact already at `path` (None when it returned none)."""
+        result = outcome.result
+        _note_task(row, outcome)
+        if result is None:
+            self.log.warning("job %s attempt %s failed: %s", row.id, row.attempts, outcome.error)
+            return lifecycle.fail_attempt(
+                row,
+                error=outcome.error,
+                traceback=outcome.traceback,
+                log_tail=outcome.log_tail,
+                max_attempts=self.config.max_attempts,
             )
-            rows = episode_rows(model.id, result.episodes, job.spec.eval_seeds)
-            self._settle(session, row, job, model, repo.add_model_episodes(session, rows))
+        if job.evaluates:
+            evaluated = repo.get_model(session, _parent_id(job))
+            rows = episode_rows(evaluated.id, result.episodes, self._seeds(job), job.purpose)
+            repo.add_episodes(session, rows)
+            self._settle(session, row, job, evaluated)
             return row.state
+        if path is None or result.model_hash is None:
+            raise repo.StoredStateError(f"job {row.id}: a training returned no model")
+        if job.remake:
+            made = repo.get_model(session, _made_id(row))
+            return self._remade(row, made, result.model_hash, path)
+        model = self._add_model(
+            session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
+        )
+        rows = episode_rows(model.id, result.episodes, job.spec.eval_seeds)
+        self._settle(session, row, job, model, repo.add_model_episodes(session, rows))
+        return row.state
 
     def _seeds(self, job: TrackedJob) -> Sequence[int]:
         """The seeds an evaluation's episodes are numbered on: the run's report seeds for a
@@ -319,6 +352,121 @@ class OutcomeWriter:
         if self.features.space.scales is not None and not job.kind.held_out:
             self.features.describe(session, model, written)
         lifecycle.settle_job(row, model_id=model.id, reused_job_id=reused_job_id)
+
+
+@dataclass(frozen=True)
+class _Trained:
+    """An outcome that made a new model, its artifact written at `path`."""
+
+    job: TrackedJob
+    row: Job
+    outcome: TaskOutcome
+    path: Path
+
+
+@dataclass(frozen=True)
+class StoredOutcomes:
+    """What `OutcomeWriter.store` committed of one wait's outcomes."""
+
+    states: Mapping[int, JobState]
+    """job id -> its new state, for each outcome stored"""
+    error: Exception | None
+    """the first error of an outcome that was not stored (its job's state is as it was)"""
+
+
+def _rows(session: Session, job_ids: Sequence[int]) -> dict[int, Job]:
+    """The rows of jobs whose state changes, by id (their specs are known: `TrackedJob`)."""
+    return {job.id: job for job in repo.jobs_by_id(session, job_ids, specs=False)}
+
+
+def _written_artifact(storage: Path, outcome: TaskOutcome) -> Path | None:
+    """The outcome's model artifact written under `storage` (content-addressed), if it has one."""
+    result = outcome.result
+    if result is None or result.model is None or result.model_hash is None:
+        return None
+    return write_artifact(storage, result.model, result.model_hash)
+
+
+def _store_new_models(
+    session: Session, trained: Sequence[_Trained], run_id: int, features: FeatureStore
+) -> dict[int, JobState]:
+    """The new models of several trainings, their episodes and descriptions, in a few
+    statements for them all (the hot path of a stage: docs/BENCHMARKS.md, "Scale"); returns
+    each job's new state."""
+    values, rows = [], [one.job.job_id for one in trained]
+    for one in trained:
+        train, result = one.job.spec.train, one.outcome.result
+        if train is None or result is None or result.model_hash is None:
+            raise repo.StoredStateError(f"job {one.job.job_id}: a training made no model")
+        values.append(
+            {
+                "run_id": run_id,
+                "job_id": one.job.job_id,
+                "origin": TRAINED_ORIGIN[one.job.kind],
+                "parent_id": one.job.spec.parent_model_id,
+                "algo": train.algo,
+                "env_id": train.env_id,
+                "weights": dict(train.weights),
+                "seed": one.job.seed,
+                "timesteps": result.timesteps,
+                "artifact_hash": result.model_hash,
+                "artifact_path": str(one.path),
+            }
+        )
+    # One executemany, then the ids by job: a RETURNING in parameter order would make
+    # SQLite insert row by row. No other model is any of these jobs' (none is done).
+    session.execute(insert(Model), values)
+    query = select(Model.job_id, Model.id).where(Model.job_id.in_(rows))
+    made: dict[int | None, int] = dict(session.execute(query).tuples().all())
+    if len(made) != len(trained):
+        raise repo.StoredStateError(f"jobs {sorted(rows)} made {len(made)} models")
+    model_ids = [made[one.job.job_id] for one in trained]
+    episodes = [
+        row
+        for one, model_id in zip(trained, model_ids, strict=True)
+        if one.outcome.result is not None
+        for row in episode_rows(model_id, one.outcome.result.episodes, one.job.spec.eval_seeds)
+    ]
+    written = repo.add_model_episodes(session, episodes)
+    if features.space.scales is not None:
+        described = []
+        for model_id in model_ids:
+            table = written.get((model_id, features.env_id, EpisodePurpose.SELECTION))
+            if table is None:
+                table = repo.episodes_of(session, [model_id], features.env_id)
+            mean, return_mean = features.description(table)
+            described.append({"id": model_id, "features": mean, "return_mean": return_mean})
+        session.execute(update(Model), described)
+    states = {}
+    for one, model_id in zip(trained, model_ids, strict=True):
+        _note_task(one.row, one.outcome)
+        lifecycle.settle_job(one.row, model_id=model_id)
+        states[one.job.job_id] = one.row.state
+    return states
+
+
+def _note_task(row: Job, outcome: TaskOutcome) -> None:
+    """Where and when the outcome's task ran, and what its result took."""
+    row.host, row.node_id = outcome.host, outcome.node_id
+    row.finished_at = utcnow()
+    row.worker_started_at = _utc(outcome.started_at)
+    row.worker_finished_at = _utc(outcome.finished_at)
+    if (result := outcome.result) is not None:
+        row.train_seconds, row.eval_seconds = result.train_seconds, result.eval_seconds
+        row.resumed_from = result.resumed_from
+
+
+@contextmanager
+def _kept_apart(log: logging.Logger, job: TrackedJob, errors: list[Exception]) -> Iterator[None]:
+    """What goes wrong with one outcome is noted in `errors` (the caller raises the first)
+    and stops only that outcome; a database error stops the transaction."""
+    try:
+        yield
+    except exc.OperationalError:
+        raise  # the database's, not the outcome's: the transaction cannot go on
+    except Exception as err:
+        log.warning("job %s: its outcome was not stored: %s", job.job_id, err)
+        errors.append(err)
 
 
 def episode_purpose(kind: JobKind) -> EpisodePurpose:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -203,3 +205,66 @@ def test_a_whole_run_and_the_reading_commands_work_on_every_backend(
     for row, cell in zip(rows, cells, strict=True):
         assert cell["weights"] == json.dumps(row["weights"])  # JSON text, not a Python repr
         assert json.loads(cell["learner_features"]) == row["learner_features"]
+
+
+def test_a_savepoint_rolls_back_only_itself_and_the_rest_commits(url: str) -> None:
+    """What the batched store of a wait's outcomes rests on (`orchestrator.outcomes`): a
+    savepoint rolled back takes only its own writes with it, on SQLite as on a server."""
+    engine = make_engine(url)
+    upgrade(engine)
+    with session_scope(engine) as s:
+        kept = Run(config={}, seed=1, env_id="kept", features=["a"], versions={})
+        s.add(kept)
+        s.flush()  # before the first savepoint: the first write of the transaction
+        with pytest.raises(RuntimeError), s.begin_nested():
+            s.add(Run(config={}, seed=2, env_id="rolled back", features=["a"], versions={}))
+            s.flush()
+            raise RuntimeError("this outcome fails")
+        with s.begin_nested():
+            s.add(Run(config={}, seed=3, env_id="after", features=["a"], versions={}))
+    with session_scope(engine) as s:
+        assert sorted(r.env_id for r in s.scalars(select(Run))) == ["after", "kept"]
+
+
+def test_a_transaction_whose_only_writes_are_in_a_savepoint_commits_at_its_end(url: str) -> None:
+    """A first write inside a savepoint: on SQLite the driver's own transactions would have made
+    the savepoint the transaction (its release a commit, an outer rollback undoing nothing)."""
+    engine = make_engine(url)
+    upgrade(engine)
+    with pytest.raises(RuntimeError), session_scope(engine) as s:
+        with s.begin_nested():
+            s.add(Run(config={}, seed=1, env_id="x", features=["a"], versions={}))
+        raise RuntimeError("the transaction fails after the savepoint")
+    with session_scope(engine) as s:
+        assert list(s.scalars(select(Run))) == []
+
+
+def test_a_transaction_that_reads_then_writes_beside_another_writer_succeeds(url: str) -> None:
+    """Two coordinators on one SQLite file (a sweep, two `resume`s): a transaction reads, another
+    connection writes meanwhile, then the first writes. A deferred SQLite transaction fails
+    there at once ("database is locked": its snapshot is stale, which no busy timeout waits
+    out); each of ours takes the write lock when it begins, so the other waits its turn."""
+    if not is_sqlite(url):
+        pytest.skip("SQLite's locking")
+    first, second = make_engine(url), make_engine(url)
+    upgrade(first)
+    run_id = _run(url)
+    other_began = threading.Event()
+
+    def other_writer() -> None:
+        other_began.set()
+        with session_scope(second) as other:
+            other.add(Run(config={}, seed=9, env_id="other", features=["a"], versions={}))
+
+    with session_scope(first) as s:
+        run = s.get(Run, run_id)
+        assert run is not None
+        writer = threading.Thread(target=other_writer)
+        writer.start()
+        other_began.wait()
+        time.sleep(0.2)  # the other writer is inside its BEGIN, waiting
+        run.message = "written after the other writer began"
+    writer.join(timeout=30)
+    with session_scope(first) as s:
+        assert {r.env_id for r in s.scalars(select(Run))} == {"x", "other"}
+        assert s.get(Run, run_id).message == "written after the other writer began"  # type: ignore[union-attr]

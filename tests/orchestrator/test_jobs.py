@@ -4,15 +4,16 @@ that start from it (or evaluate it) one after another."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import select
+from sqlalchemy import event, select
 
 from db.engine import make_engine, session_scope
 from db.models import EpisodeArrays, Iteration, Job, Model, Run
-from db.repository import episodes_of, store_episode_arrays
+from db.repository import StoredStateError, episodes_of, store_episode_arrays
 from db.schema import upgrade
 from db.states import JobKind, JobState, RunState
 from orchestrator import jobs as jobs_module
@@ -20,9 +21,10 @@ from orchestrator import outcomes as outcomes_module
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
 from orchestrator.features import FeatureStore
-from tests.orchestrator.scripted import ScriptedDispatcher
+from tests.orchestrator.scripted import ScriptedDispatcher, Submission
 from tests.orchestrator.test_tracking import costs, report_costs
 from tests.support import tiny_config
+from workers.outcome import TaskOutcome
 
 COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name != "id"]
 
@@ -124,3 +126,121 @@ def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) ->
             model = session.get(Model, model_id)
             assert model is not None and model.artifact_hash == digest
             assert Path(model.artifact_path).is_file()
+
+
+class SecondCandidateWithoutAModel(ScriptedDispatcher):
+    """Iteration 0's candidate in slot 1 comes back from its training without a model; every
+    other job as scripted (all of a wait's submissions come back in that one wait)."""
+
+    def _answer(self, entry: Submission) -> TaskOutcome:
+        outcome = super()._answer(entry)
+        if (entry.kind, entry.iteration, entry.slot) != ("candidate", 0, 1):
+            return outcome
+        assert outcome.result is not None
+        broken = dataclasses.replace(outcome.result, model=None, model_hash=None)
+        return dataclasses.replace(outcome, result=broken)
+
+
+@pytest.mark.parametrize("fault", ["no model", "refused when settled"])
+def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itself(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fault: str
+) -> None:
+    """`OutcomeWriter.store`: the candidates' three outcomes come back in one wait and are
+    stored in one transaction; the one that cannot be stored rolls back its savepoint and is
+    raised once the other two are committed and settled. "no model": a training without a
+    model, found before anything is written; "refused when settled": the storage contract
+    refuses its job's move once the three are written together, which rolls back their
+    savepoint and stores them one by one, each in its own."""
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=1, candidates=3))
+    if fault == "no model":
+        dispatcher: ScriptedDispatcher = SecondCandidateWithoutAModel(
+            engine, costs, report=report_costs, workers=3
+        )
+        raised = "a training returned no model"
+    else:
+        dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+        raised = "refused"
+        settle = outcomes_module.lifecycle.settle_job
+
+        def refusing(job: Job, **kwargs: Any) -> None:
+            if (job.kind, job.iteration, job.slot) == (JobKind.CANDIDATE, 0, 1):
+                raise StoredStateError(f"job {job.id}: refused")
+            settle(job, **kwargs)
+
+        monkeypatch.setattr(outcomes_module.lifecycle, "settle_job", refusing)
+    coordinator = Coordinator(
+        engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    commits: list[int] = []
+    event.listen(engine, "commit", lambda _conn: commits.append(1))
+    batches: list[tuple[list[int], int]] = []  # each wait's job ids, and the commits storing them
+    store = coordinator.jobs.writer.store
+
+    def counted(outcomes: Any) -> Any:
+        before = len(commits)
+        try:
+            return store(outcomes)
+        finally:
+            batches.append((sorted(o.key for _, o in outcomes), len(commits) - before))
+
+    coordinator.jobs.writer.store = counted  # type: ignore[method-assign]
+    finished: list[tuple[int, bool]] = []
+    job_finished = coordinator.observer.job_finished
+
+    def observed(key: int, label: str, *, ok: bool, message: str = "") -> None:
+        finished.append((key, ok))
+        job_finished(key, label, ok=ok, message=message)
+
+    coordinator.observer.job_finished = observed  # type: ignore[method-assign]
+    with pytest.raises(StoredStateError, match=raised):
+        coordinator.drive()
+    with session_scope(engine) as session:
+        candidates = {
+            j.slot: j for j in session.scalars(select(Job).where(Job.kind == JobKind.CANDIDATE))
+        }
+        assert {s: j.state for s, j in candidates.items()} == {
+            0: JobState.DONE,
+            1: JobState.RUNNING,  # as it was: its outcome was not stored
+            2: JobState.DONE,
+        }
+        assert candidates[1].model_id is None and candidates[1].finished_at is None
+        made = {m.job_id for m in session.scalars(select(Model).where(Model.origin == "candidate"))}
+        assert made == {candidates[0].id, candidates[2].id}
+    assert (candidates[0].id, True) in finished and (candidates[2].id, True) in finished
+    assert candidates[1].id not in {key for key, _ in finished}
+    # One wait brought the three candidates back, and one commit stored two of them.
+    assert (sorted(j.id for j in candidates.values()), 1) in batches
+    assert all(count == 1 for _, count in batches)
+
+
+def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Path) -> None:
+    """The hot path of a stage (docs/BENCHMARKS.md, "Scale"): the trainings one wait returns
+    are stored in one statement of each kind for them all: the jobs read, a savepoint, the
+    models inserted and their ids read, their episodes and arrays, their descriptions (once
+    the scales are known: not for the pool's novices), the jobs settled, the release."""
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=1, candidates=6))
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=6)
+    coordinator = Coordinator(
+        engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    statements: list[str] = []
+    event.listen(engine, "before_cursor_execute", lambda _c, _cur, sql, *_: statements.append(sql))
+    per_wait: dict[int, int] = {}  # trainings in a wait -> statements storing them
+    store = coordinator.jobs.writer.store
+
+    def counted(outcomes: Any) -> Any:
+        before = len(statements)
+        stored = store(outcomes)
+        if all(job.kind.trains for job, _ in outcomes):
+            per_wait[len(outcomes)] = len(statements) - before
+        return stored
+
+    coordinator.jobs.writer.store = counted  # type: ignore[method-assign]
+    assert coordinator.drive() == RunState.DONE
+    assert per_wait == {3: 8, 6: 9}  # the 3 novices, the 6 candidates: each in one wait
