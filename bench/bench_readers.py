@@ -8,8 +8,8 @@ invocations (all, and those that ran entirely while the run was being driven) an
 wall time, the failed ones (a nonzero exit, or "database is locked" in the output), the
 coordinator's time per result as bench_scale measures it (`JobRunner._store` per result and
 `_start` per submission, medians; the coordinator thread's CPU per result over the
-candidate stages, which includes the polls between results, and inside those calls alone over
-the run) and the iterations' overhead ratio; at the end, the medians and the ratio with readers
+candidate stages, which includes the polls between results, and inside `_store` and `_fill`
+alone over the run) and the iterations' overhead ratio; at the end, the medians and the ratio with readers
 to without.
 
     python bench/bench_readers.py --plan 16,64,1,4 --readers 8 --repeats 3
@@ -48,10 +48,11 @@ class ReadCoordinator(Coordinator):
     readings: ClassVar[list[Reading]] = []
     drove: ClassVar[tuple[float, float]] = (0.0, 0.0)
     work: ClassVar[dict[str, float]] = {}
-    """`_store`, `_start` -> CPU seconds inside, over the drive"""
+    """`_store` (a wait's outcomes), `_fill` (a batch of reuses and submissions, with the
+    transaction that marks them running) -> CPU seconds inside, over the drive"""
 
     def drive(self) -> RunState:
-        ReadCoordinator.work = dict.fromkeys(("_store", "_start"), 0.0)
+        ReadCoordinator.work = dict.fromkeys(("_store", "_fill"), 0.0)
         for name in ReadCoordinator.work:
             self._time_work(name)
         url = self.engine.url.render_as_string(hide_password=False)

@@ -339,7 +339,7 @@ class Coordinator:
         if self.config.augmentation:
             failpoint("augmentation")  # inside the update's transaction: a kill rolls it back
         run, it = repo.get_run(session, self.run_id), repo.get_iteration(session, self.run_id, t)
-        self._tell(record_reports(session, run, self.config, self.features))
+        self._tell(record_reports(session, run, self.config, self.features, inputs.reference))
         record_update(session, run, it, self.config, plan)
         self.observer.iteration(summary_of(it, iterations=self.config.iterations))
         failpoint("iteration_reported")  # the trackers have it; the transaction is not committed

@@ -127,10 +127,18 @@ class FeatureStore:
         episodes = written.get(key) if written is not None else None
         if episodes is None:
             episodes = repo.episodes_of(session, [model.id], self.env_id)
-        model.features, model.return_mean = self.description(episodes)
+        _, model.features, model.return_mean = self.description(episodes)
 
-    def description(self, episodes: EpisodeTable) -> tuple[dict[str, float], float]:
-        """A model's mean normalised features (by name) and mean env return, from its selection
-        episodes on the run's env (what `describe` stores)."""
-        features = self.space.as_dict(self.space.normalised(episodes).mean(axis=0))
-        return features, float(episodes.returns.mean())
+    def description(self, episodes: EpisodeTable) -> tuple[FloatArray, dict[str, float], float]:
+        """A model's normalised `(M, K)` features, their mean by feature name and its mean env
+        return, from its selection episodes on the run's env (what `describe` stores; the
+        first is what `normalised` reads back, see `remember`)."""
+        normalised = self.space.normalised(episodes)
+        mean = self.space.as_dict(normalised.mean(axis=0))
+        return normalised, mean, float(episodes.returns.mean())
+
+    def remember(self, normalised: Mapping[int, FloatArray]) -> None:
+        """The normalised features of models whose episodes are committed (`description`'s),
+        for `normalised` to hand out without reading them back. Only once committed: on SQLite
+        a rolled-back model's id goes to the next model inserted."""
+        self._cache.update(normalised)

@@ -32,7 +32,7 @@ from db.models import Job, Model, utcnow
 from db.states import REFERENCE_POOL_KINDS, EpisodePurpose, JobKind, JobState, ModelOrigin
 from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
 from orchestrator.config import ExperimentConfig
-from orchestrator.features import FeatureStore
+from orchestrator.features import FeatureStore, FloatArray
 from orchestrator.seeding import eval_seeds, report_seeds
 from workers.numerics import difference as numerics_difference
 from workers.outcome import TaskOutcome
@@ -218,13 +218,19 @@ class OutcomeWriter:
         once it has settled the others; a failed commit raises and stores none."""
         states: dict[int, JobState] = {}
         errors: list[Exception] = []
+        paths: dict[int, Path | None] = {}  # the artifacts, written before the transaction
+        for job, outcome in outcomes:
+            with _kept_apart(self.log, job, errors):
+                paths[job.job_id] = _written_artifact(self.storage, outcome)
         with session_scope(self.engine) as session:
             rows = _rows(session, [outcome.key for _, outcome in outcomes])
             trained: list[_Trained] = []
+            normalised: dict[int, FloatArray] = {}
             for job, outcome in outcomes:
-                row = rows[job.job_id]
+                if job.job_id not in paths:
+                    continue  # its artifact could not be written
+                row, path = rows[job.job_id], paths[job.job_id]
                 with _kept_apart(self.log, job, errors):
-                    path = _written_artifact(self.storage, outcome)
                     if path is not None and not job.evaluates and not job.remake:
                         trained.append(_Trained(job, row, outcome, path))
                         continue
@@ -233,8 +239,11 @@ class OutcomeWriter:
             if trained:
                 try:
                     with session.begin_nested():
-                        new = _store_new_models(session, trained, self.run_id, self.features)
+                        new, arrays = _store_new_models(
+                            session, trained, self.run_id, self.features
+                        )
                     states.update(new)
+                    normalised = arrays  # their savepoint is released
                 except exc.OperationalError:
                     raise
                 except Exception:  # one of them: find it, keeping the others
@@ -243,6 +252,7 @@ class OutcomeWriter:
                             states[one.job.job_id] = self._store(
                                 session, one.row, one.job, one.outcome, one.path
                             )
+        self.features.remember(normalised)  # committed: `normalised` need not read them back
         return StoredOutcomes(states, errors[0] if errors else None)
 
     def _store(
@@ -270,7 +280,7 @@ class OutcomeWriter:
             raise repo.StoredStateError(f"job {row.id}: a training returned no model")
         if job.remake:
             made = repo.get_model(session, _made_id(row))
-            return self._remade(row, made, result.model_hash, path)
+            return _remade(row, made, result.model_hash, path)
         model = self._add_model(
             session, job, timesteps=result.timesteps, digest=result.model_hash, path=path
         )
@@ -296,19 +306,6 @@ class OutcomeWriter:
                 f"run {self.run_id} reuses trainings of run {done.run_id}, which was created on "
                 f"another numeric path ({change})"
             )
-
-    def _remade(self, row: Job, model: Model, digest: str, path: Path) -> JobState:
-        """A done job trained again has remade its model's artifact at `path`, if it made the
-        same model: the job is done again, its model and episodes as they were."""
-        if digest != model.artifact_hash:
-            raise ArtifactDamagedError(
-                f"job {row.id} trained again made model hash {digest[:12]}, not model "
-                f"{model.id}'s {model.artifact_hash[:12]} (another software stack?): restore "
-                f"{model.artifact_path}, then resume"
-            )
-        model.artifact_path = str(path)
-        lifecycle.settle_job(row, model_id=model.id)
-        return row.state
 
     def _add_model(
         self, session: Session, job: TrackedJob, *, timesteps: int, digest: str, path: Path
@@ -387,12 +384,26 @@ def _written_artifact(storage: Path, outcome: TaskOutcome) -> Path | None:
     return write_artifact(storage, result.model, result.model_hash)
 
 
+def _remade(row: Job, model: Model, digest: str, path: Path) -> JobState:
+    """A done job trained again has remade its model's artifact at `path`, if it made the
+    same model: the job is done again, its model and episodes as they were."""
+    if digest != model.artifact_hash:
+        raise ArtifactDamagedError(
+            f"job {row.id} trained again made model hash {digest[:12]}, not model "
+            f"{model.id}'s {model.artifact_hash[:12]} (another software stack?): restore "
+            f"{model.artifact_path}, then resume"
+        )
+    model.artifact_path = str(path)
+    lifecycle.settle_job(row, model_id=model.id)
+    return row.state
+
+
 def _store_new_models(
     session: Session, trained: Sequence[_Trained], run_id: int, features: FeatureStore
-) -> dict[int, JobState]:
+) -> tuple[dict[int, JobState], dict[int, FloatArray]]:
     """The new models of several trainings, their episodes and descriptions, in a few
     statements for them all (the hot path of a stage: docs/BENCHMARKS.md, "Scale"); returns
-    each job's new state."""
+    each job's new state and, once the scales are known, each model's normalised features."""
     values, rows = [], [one.job.job_id for one in trained]
     for one in trained:
         train, result = one.job.spec.train, one.outcome.result
@@ -428,13 +439,14 @@ def _store_new_models(
         for row in episode_rows(model_id, one.outcome.result.episodes, one.job.spec.eval_seeds)
     ]
     written = repo.add_model_episodes(session, episodes)
+    normalised = {}
     if features.space.scales is not None:
         described = []
         for model_id in model_ids:
             table = written.get((model_id, features.env_id, EpisodePurpose.SELECTION))
             if table is None:
                 table = repo.episodes_of(session, [model_id], features.env_id)
-            mean, return_mean = features.description(table)
+            normalised[model_id], mean, return_mean = features.description(table)
             described.append({"id": model_id, "features": mean, "return_mean": return_mean})
         session.execute(update(Model), described)
     states = {}
@@ -442,7 +454,7 @@ def _store_new_models(
         _note_task(one.row, one.outcome)
         lifecycle.settle_job(one.row, model_id=model_id)
         states[one.job.job_id] = one.row.state
-    return states
+    return states, normalised
 
 
 def _note_task(row: Job, outcome: TaskOutcome) -> None:

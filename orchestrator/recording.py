@@ -4,7 +4,7 @@ session, so that a whole stage transition commits or rolls back as one transacti
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,7 @@ from db import lifecycle
 from db import repository as repo
 from db.models import Iteration, Job, Run
 from db.states import IterationState, JobKind, JobState, ResultKind, RunState
+from db.values import Member
 from minsub_core import learning_rate
 from orchestrator.config import ExperimentConfig
 from orchestrator.decisions import (
@@ -225,11 +226,16 @@ def _write_metrics(it: Iteration, config: ExperimentConfig, plan: UpdatePlan) ->
 
 
 def record_reports(
-    session: Session, run: Run, config: ExperimentConfig, features: FeatureStore
+    session: Session,
+    run: Run,
+    config: ExperimentConfig,
+    features: FeatureStore,
+    reference: Sequence[Member] | None = None,
 ) -> list[Iteration]:
     """The report figures of every updated iteration whose report episodes (and R's) are stored
     and that has none yet (ALGORITHM.md section 7.1); returns those iterations. Idempotent:
-    called at every transition."""
+    called at every transition. `reference`: R, when the caller has it (an update's inputs),
+    else read."""
     if config.report_episodes == 0:
         return []
     pending = [
@@ -242,7 +248,8 @@ def record_reports(
     r_jobs = repo.jobs_of(session, run.id, kind=JobKind.POOL_REPORT, iteration=-1)
     if any(j.state != JobState.DONE for j in r_jobs):
         return []  # R's report jobs are not all done yet (running, or failed until retried)
-    reference = repo.reference_members(session, run.id)
+    if reference is None:
+        reference = repo.reference_members(session, run.id)
     ids = [m.model_id for m in reference] + [
         it.chosen_model_id for it in pending if it.chosen_model_id
     ]

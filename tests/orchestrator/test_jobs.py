@@ -16,6 +16,7 @@ from db.models import EpisodeArrays, Iteration, Job, Model, Run
 from db.repository import StoredStateError, episodes_of, store_episode_arrays
 from db.schema import upgrade
 from db.states import JobKind, JobState, RunState
+from orchestrator import features as features_module
 from orchestrator import jobs as jobs_module
 from orchestrator import outcomes as outcomes_module
 from orchestrator.config import ExperimentConfig
@@ -29,7 +30,9 @@ from workers.outcome import TaskOutcome
 COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name != "id"]
 
 
-def _drive(tmp_path: Path, config: ExperimentConfig) -> tuple[str, ScriptedDispatcher]:
+def _drive(
+    tmp_path: Path, config: ExperimentConfig
+) -> tuple[str, ScriptedDispatcher, Coordinator]:
     url = f"sqlite:///{tmp_path / 'runs.db'}"
     engine = make_engine(url)
     upgrade(engine)
@@ -39,7 +42,7 @@ def _drive(tmp_path: Path, config: ExperimentConfig) -> tuple[str, ScriptedDispa
         engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
     )
     assert coordinator.drive() == RunState.DONE
-    return url, dispatcher
+    return url, dispatcher, coordinator
 
 
 def _arrays(url: str) -> dict[tuple[Any, ...], list[Any]]:
@@ -59,11 +62,20 @@ def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
         return artifact(self, model_id)
 
     monkeypatch.setattr(outcomes_module.OutcomeWriter, "artifact", counted)
+    selection_reads: list[int] = []  # the models whose selection episodes the features read
+    episodes_read = features_module.repo.episodes_of
+
+    def read(session: Any, model_ids: Any, env_id: str, **kwargs: Any) -> Any:
+        if "purpose" not in kwargs:
+            selection_reads.extend(model_ids)
+        return episodes_read(session, model_ids, env_id, **kwargs)
+
+    monkeypatch.setattr(features_module.repo, "episodes_of", read)
     # Reports in chunks (`REPORT_CHUNK`) added to models that have episodes already, and
     # warm-started candidates, more of them than workers.
     config = tiny_config(iterations=2, candidates=5, report_episodes=25, final_report_episodes=45)
     assert config.warm_start
-    url, dispatcher = _drive(tmp_path, config)
+    url, dispatcher, coordinator = _drive(tmp_path, config)
     made = _arrays(url)
     engine = make_engine(url)
     with session_scope(engine) as session:
@@ -82,6 +94,15 @@ def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
             table = episodes_of(session, [model.id], config.env_id)
             assert model.features == space.as_dict(space.normalised(table).mean(axis=0))
             assert model.return_mean == float(table.returns.mean())
+        # The features a new model's store left for the updates, which read no candidate's
+        # episodes back, are those read back, bit for bit.
+        remembered = coordinator.features._cache
+        candidates = [m.id for m in models if m.origin == "candidate"]
+        assert set(candidates) <= set(remembered)
+        assert not set(candidates) & set(selection_reads)
+        read_back = FeatureStore.of_run(run, config).normalised(session, candidates)
+        for model_id in candidates:
+            assert remembered[model_id].tobytes() == read_back[model_id].tobytes()
         made_by = {m.job_id: m.id for m in session.scalars(select(Model))}
     # A parent is read for the first of the jobs submitted one after another from it, only.
     parents = [made_by[s.parent_key] for s in dispatcher.submissions if s.parent_key is not None]
@@ -95,7 +116,7 @@ def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) ->
     iteration 1's, then the job that needs them: each remakes the same artifact."""
     config = tiny_config(iterations=3, candidates=2)
     assert config.warm_start
-    url, _ = _drive(tmp_path, config)
+    url, _, _ = _drive(tmp_path, config)
     engine = make_engine(url)
     with session_scope(engine) as session:
         its = {i.index: i for i in session.scalars(select(Iteration).where(Iteration.run_id == 1))}
