@@ -9,8 +9,8 @@ wall time, the failed ones (a nonzero exit, or "database is locked" in the outpu
 coordinator's time per result as bench_scale measures it (`JobRunner._store` per result and
 `_start` per submission, medians; the coordinator thread's CPU per result over the
 candidate stages, which includes the polls between results, and inside `_store` and `_fill`
-alone over the run) and the iterations' overhead ratio; at the end, the medians and the ratio with readers
-to without.
+alone over the run) and the iterations' overhead ratio; at the end, the medians and the ratio
+with readers to without.
 
     python bench/bench_readers.py --plan 16,64,1,4 --readers 8 --repeats 3
     python bench/bench_readers.py ... --db postgresql://user@host:port/postgres

@@ -122,6 +122,8 @@ class Timings:
             began = time.perf_counter()
             task_id = start(job, *args)
             self.seconds["_start"][job.job_id] = time.perf_counter() - began
+            if task_id is not None:
+                self.submitted[job.job_id] = time.time()
             return task_id
 
         def timed_started(submitted: Sequence[tuple[Any, str]]) -> None:
@@ -130,7 +132,6 @@ class Timings:
             share = (time.perf_counter() - began) / len(submitted)
             for job, _ in submitted:
                 self.seconds["_start"][job.job_id] += share
-                self.submitted[job.job_id] = time.time()
 
         def timed_store(outcomes: Sequence[TaskOutcome], waiting: set[int]) -> None:
             began = time.perf_counter()

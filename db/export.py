@@ -87,7 +87,8 @@ def export_database(source: Engine, target: Path) -> ExportSummary:
 
 
 def _outside_a_transaction(conn: Connection, statement: str) -> None:
-    """A statement SQLite ignores or refuses inside a transaction: the driver opens none for a
-    statement that is not DML, so SQLAlchemy's autobegun one is empty and ends here."""
+    """A statement SQLite ignores or refuses inside a transaction: none is opened for a
+    statement that does not write (`db.engine.make_engine`), so SQLAlchemy's autobegun one is
+    empty and ends here."""
     conn.exec_driver_sql(statement)
     conn.commit()

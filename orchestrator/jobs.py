@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import suppress
 from pathlib import Path
 from typing import Protocol
 
@@ -308,9 +309,15 @@ class JobRunner:
                     if key is not None:
                         found[key] = min(found[key], job.job_id)
                     self._settled(self._held[job.job_id], waiting, ok=True, reused=True)
-            finally:  # what was submitted is running, whatever stopped the batch
-                if submitted:
-                    self.writer.started(submitted)
+            except BaseException:
+                # What was submitted is running (a Ctrl-C's jobs go back to pending, noted), if
+                # the database takes it; the error that stopped the batch is the one raised.
+                with suppress(Exception):
+                    if submitted:
+                        self.writer.started(submitted)
+                raise
+            if submitted:
+                self.writer.started(submitted)
 
     def _take(self, count: int) -> list[TrackedJob]:
         """Up to `count` queued jobs, first those of the stage, then the background ones."""

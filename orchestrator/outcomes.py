@@ -19,10 +19,11 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, exc, insert, select, update
+from sqlalchemy import Engine, exc, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from db import lifecycle
@@ -230,12 +231,11 @@ class OutcomeWriter:
                 if job.job_id not in paths:
                     continue  # its artifact could not be written
                 row, path = rows[job.job_id], paths[job.job_id]
-                with _kept_apart(self.log, job, errors):
-                    if path is not None and not job.evaluates and not job.remake:
-                        trained.append(_Trained(job, row, outcome, path))
-                        continue
-                    with session.begin_nested():
-                        states[job.job_id] = self._store(session, row, job, outcome, path)
+                if path is not None and not job.evaluates and not job.remake:
+                    trained.append(_Trained(job, row, outcome, path))
+                    continue
+                one = partial(self._store, session, row, job, outcome, path)
+                _store_apart(session, self.log, job, one, states, errors)
             if trained:
                 try:
                     with session.begin_nested():
@@ -244,14 +244,12 @@ class OutcomeWriter:
                         )
                     states.update(new)
                     normalised = arrays  # their savepoint is released
-                except exc.OperationalError:
-                    raise
-                except Exception:  # one of them: find it, keeping the others
-                    for one in trained:
-                        with _kept_apart(self.log, one.job, errors), session.begin_nested():
-                            states[one.job.job_id] = self._store(
-                                session, one.row, one.job, one.outcome, one.path
-                            )
+                except Exception as err:  # one of them: find it, keeping the others
+                    if _database_error(err):
+                        raise
+                    for t in trained:
+                        one = partial(self._store, session, t.row, t.job, t.outcome, t.path)
+                        _store_apart(session, self.log, t.job, one, states, errors)
         self.features.remember(normalised)  # committed: `normalised` need not read them back
         return StoredOutcomes(states, errors[0] if errors else None)
 
@@ -426,11 +424,13 @@ def _store_new_models(
         )
     # One executemany, then the ids by job: a RETURNING in parameter order would make
     # SQLite insert row by row. No other model is any of these jobs' (none is done).
+    before = session.scalar(select(func.max(Model.id))) or 0  # models.job_id has no index
     session.execute(insert(Model), values)
-    query = select(Model.job_id, Model.id).where(Model.job_id.in_(rows))
-    made: dict[int | None, int] = dict(session.execute(query).tuples().all())
-    if len(made) != len(trained):
-        raise repo.StoredStateError(f"jobs {sorted(rows)} made {len(made)} models")
+    query = select(Model.job_id, Model.id).where(Model.id > before, Model.job_id.in_(rows))
+    found = session.execute(query).tuples().all()
+    made: dict[int | None, int] = dict(found)
+    if len(found) != len(trained) or len(made) != len(trained):
+        raise repo.StoredStateError(f"jobs {sorted(rows)} made {len(found)} models")
     model_ids = [made[one.job.job_id] for one in trained]
     episodes = [
         row
@@ -474,11 +474,34 @@ def _kept_apart(log: logging.Logger, job: TrackedJob, errors: list[Exception]) -
     and stops only that outcome; a database error stops the transaction."""
     try:
         yield
-    except exc.OperationalError:
-        raise  # the database's, not the outcome's: the transaction cannot go on
     except Exception as err:
+        if _database_error(err):
+            raise
         log.warning("job %s: its outcome was not stored: %s", job.job_id, err)
         errors.append(err)
+
+
+def _store_apart(
+    session: Session,
+    log: logging.Logger,
+    job: TrackedJob,
+    store: Callable[[], JobState],
+    states: dict[int, JobState],
+    errors: list[Exception],
+) -> None:
+    """`store()` one outcome in a savepoint of its own (`_kept_apart`); its job's new state is
+    noted in `states` once the savepoint is released (its statements are flushed there)."""
+    with _kept_apart(log, job, errors):
+        with session.begin_nested():
+            state = store()
+        states[job.job_id] = state
+
+
+def _database_error(err: Exception) -> bool:
+    """The database's error, not one outcome's: the connection or the transaction is gone, and
+    nothing more can be stored in it (a constraint or a value one row breaks is the row's)."""
+    gone = (exc.OperationalError, exc.InterfaceError, exc.InternalError, exc.PendingRollbackError)
+    return isinstance(err, gone) or (isinstance(err, exc.DBAPIError) and err.connection_invalidated)
 
 
 def episode_purpose(kind: JobKind) -> EpisodePurpose:

@@ -7,7 +7,6 @@ import csv
 import io
 import json
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -240,31 +239,33 @@ def test_a_transaction_whose_only_writes_are_in_a_savepoint_commits_at_its_end(u
 
 
 def test_a_transaction_that_reads_then_writes_beside_another_writer_succeeds(url: str) -> None:
-    """Two coordinators on one SQLite file (a sweep, two `resume`s): a transaction reads, another
-    connection writes meanwhile, then the first writes. A deferred SQLite transaction fails
-    there at once ("database is locked": its snapshot is stale, which no busy timeout waits
-    out); each of ours takes the write lock when it begins, so the other waits its turn."""
+    """Two coordinators on one SQLite file (a sweep, two `resume`s): a session reads, another
+    connection writes and commits meanwhile, then the first writes. Had the first session's
+    transaction begun at its read (a deferred SQLite transaction), its write would fail at once
+    ("database is locked": a stale snapshot, which no busy timeout waits out); ours begins at
+    the first write (`db.engine`), so both commit."""
     if not is_sqlite(url):
         pytest.skip("SQLite's locking")
     first, second = make_engine(url), make_engine(url)
     upgrade(first)
     run_id = _run(url)
-    other_began = threading.Event()
+    failed: list[BaseException] = []
 
     def other_writer() -> None:
-        other_began.set()
-        with session_scope(second) as other:
-            other.add(Run(config={}, seed=9, env_id="other", features=["a"], versions={}))
+        try:
+            with session_scope(second) as other:
+                other.add(Run(config={}, seed=9, env_id="other", features=["a"], versions={}))
+        except BaseException as err:
+            failed.append(err)
 
     with session_scope(first) as s:
         run = s.get(Run, run_id)
         assert run is not None
         writer = threading.Thread(target=other_writer)
         writer.start()
-        other_began.wait()
-        time.sleep(0.2)  # the other writer is inside its BEGIN, waiting
-        run.message = "written after the other writer began"
-    writer.join(timeout=30)
+        writer.join(timeout=30)  # it commits while this session holds what it read
+        assert not writer.is_alive() and failed == []
+        run.message = "written after the other writer committed"
     with session_scope(first) as s:
         assert {r.env_id for r in s.scalars(select(Run))} == {"x", "other"}
-        assert s.get(Run, run_id).message == "written after the other writer began"  # type: ignore[union-attr]
+        assert s.get(Run, run_id).message == "written after the other writer committed"  # type: ignore[union-attr]

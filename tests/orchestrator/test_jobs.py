@@ -9,13 +9,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import event, select
+from sqlalchemy import event, exc, select
 
 from db.engine import make_engine, session_scope
 from db.models import EpisodeArrays, Iteration, Job, Model, Run
 from db.repository import StoredStateError, episodes_of, store_episode_arrays
 from db.schema import upgrade
 from db.states import JobKind, JobState, RunState
+from orchestrator import failpoints
 from orchestrator import features as features_module
 from orchestrator import jobs as jobs_module
 from orchestrator import outcomes as outcomes_module
@@ -30,9 +31,7 @@ from workers.outcome import TaskOutcome
 COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name != "id"]
 
 
-def _drive(
-    tmp_path: Path, config: ExperimentConfig
-) -> tuple[str, ScriptedDispatcher, Coordinator]:
+def _drive(tmp_path: Path, config: ExperimentConfig) -> tuple[str, ScriptedDispatcher, Coordinator]:
     url = f"sqlite:///{tmp_path / 'runs.db'}"
     engine = make_engine(url)
     upgrade(engine)
@@ -240,12 +239,14 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
 def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Path) -> None:
     """The hot path of a stage (docs/BENCHMARKS.md, "Scale"): the trainings one wait returns
     are stored in one statement of each kind for them all: the jobs read, a savepoint, the
-    models inserted and their ids read, their episodes and arrays, their descriptions (once
-    the scales are known: not for the pool's novices), the jobs settled, the release."""
+    highest model id, the models inserted and their ids read, their episodes and arrays, their
+    descriptions (once the scales are known: not for the pool's novices), the jobs settled,
+    the release; each job then names the model it made, with its own episodes."""
     url = f"sqlite:///{tmp_path / 'runs.db'}"
     engine = make_engine(url)
     upgrade(engine)
-    run_id = create_run(engine, tiny_config(iterations=1, candidates=6))
+    config = tiny_config(iterations=1, candidates=6)
+    run_id = create_run(engine, config)
     dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=6)
     coordinator = Coordinator(
         engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
@@ -264,4 +265,62 @@ def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Pat
 
     coordinator.jobs.writer.store = counted  # type: ignore[method-assign]
     assert coordinator.drive() == RunState.DONE
-    assert per_wait == {3: 8, 6: 9}  # the 3 novices, the 6 candidates: each in one wait
+    assert per_wait == {3: 9, 6: 10}  # the 3 novices, the 6 candidates: each in one wait
+    with session_scope(engine) as session:
+        trained = session.scalars(select(Job).where(Job.kind.in_(["pool_init", "candidate"])))
+        for job in trained:
+            model = session.get(Model, job.model_id)
+            assert model is not None and model.job_id == job.id and model.seed == job.seed
+            table = episodes_of(session, [model.id], config.env_id)
+            scripted = costs(str(job.kind), job.iteration, job.slot, tuple(job.spec["eval_seeds"]))
+            assert table.cost_columns(("time",))[:, 0].tolist() == [c["time"] for c in scripted]
+
+
+@pytest.mark.parametrize("where", ["inside a savepoint", "at the commit"])
+def test_a_database_error_stores_none_of_the_wait_and_remembers_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    """A database error is not one outcome's: raised inside the new models' savepoint it is
+    not taken for a bad outcome (no one-by-one retry), and at the commit it leaves none of the
+    wait stored; either way the feature store remembers no model of that wait."""
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=1, candidates=3))
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    store = coordinator.jobs.writer.store
+    one_by_one: list[int] = []  # the candidates stored one by one, each in its own savepoint
+    stored_alone = outcomes_module.OutcomeWriter._store
+
+    def counted(self: Any, session: Any, row: Job, job: Any, *args: Any) -> Any:
+        if job.kind == JobKind.CANDIDATE:
+            one_by_one.append(row.id)
+        return stored_alone(self, session, row, job, *args)
+
+    monkeypatch.setattr(outcomes_module.OutcomeWriter, "_store", counted)
+
+    def failing(outcomes: Any) -> Any:
+        if any(job.kind == JobKind.CANDIDATE for job, _ in outcomes):
+            if where == "at the commit":
+                failpoints._fail_next_commit("database is locked")
+            else:
+                broken = exc.OperationalError("INSERT", None, Exception("disk I/O error"))
+
+                def raising(*_: Any) -> Any:
+                    raise broken
+
+                monkeypatch.setattr(outcomes_module, "_store_new_models", raising)
+        return store(outcomes)
+
+    coordinator.jobs.writer.store = failing  # type: ignore[method-assign]
+    with pytest.raises(exc.OperationalError):
+        coordinator.drive()
+    assert one_by_one == []
+    with session_scope(engine) as session:
+        candidates = session.scalars(select(Job).where(Job.kind == JobKind.CANDIDATE)).all()
+        assert {j.state for j in candidates} == {JobState.RUNNING}
+        made = set(session.scalars(select(Model.id)))
+    assert set(coordinator.features._cache) <= made
