@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from sqlalchemy import (
     ColumnElement,
     Connection,
+    CursorResult,
     delete,
     func,
     insert,
@@ -25,6 +26,7 @@ from sqlalchemy import (
     tuple_,
     update,
 )
+from sqlalchemy import exc as sa_exc
 from sqlalchemy.orm import InstrumentedAttribute, Session, defer
 
 from db.models import (
@@ -562,11 +564,18 @@ def _owner_is_dead_here(owner: str) -> bool:
 
 def acquire_lock(session: Session, run_id: int, owner: str) -> None:
     """Take the run's lock, or raise `RunLockedError` while another coordinator's heartbeat is
-    fresh. A lock whose owner process is gone from this host is taken over at once."""
+    fresh. A lock whose owner process is gone from this host is taken over at once. The take is
+    conditional on the lock being as it was read: SQLite has no `FOR UPDATE`, and two
+    coordinators that both found it stale must not both take it."""
     lock = session.get(RunLock, run_id, with_for_update=True)
     now = utcnow()
+    taken = f"run {run_id} was just taken by another coordinator"
     if lock is None:
-        session.add(RunLock(run_id=run_id, owner=owner, acquired_at=now, heartbeat_at=now))
+        try:
+            with session.begin_nested():
+                session.add(RunLock(run_id=run_id, owner=owner, acquired_at=now, heartbeat_at=now))
+        except sa_exc.IntegrityError:
+            raise RunLockedError(taken) from None
         return
     fresh = now - lock.heartbeat_at < STALE_AFTER
     if fresh and lock.owner != owner and not _owner_is_dead_here(lock.owner):
@@ -576,15 +585,28 @@ def acquire_lock(session: Session, run_id: int, owner: str) -> None:
             f"{age:.0f} s ago); it is taken over once the heartbeat is older than "
             f"{STALE_AFTER.total_seconds():.0f} s"
         )
-    lock.owner, lock.acquired_at, lock.heartbeat_at = owner, now, now
+    seen = RunLock.owner == lock.owner, RunLock.heartbeat_at == lock.heartbeat_at
+    change = update(RunLock).where(RunLock.run_id == run_id, *seen)
+    if _changed(session, change.values(owner=owner, acquired_at=now, heartbeat_at=now)) != 1:
+        raise RunLockedError(taken)
 
 
 def heartbeat(session: Session, run_id: int, owner: str) -> None:
-    session.execute(
-        update(RunLock)
-        .where(RunLock.run_id == run_id, RunLock.owner == owner)
-        .values(heartbeat_at=utcnow())
-    )
+    """`owner` still drives the run: its lock's heartbeat is now. Raises `RunLockedError` when
+    another coordinator holds the lock (it took it over once the heartbeat was stale, while
+    this one was frozen or cut off): this one must stop writing."""
+    change = update(RunLock).where(RunLock.run_id == run_id, RunLock.owner == owner)
+    if _changed(session, change.values(heartbeat_at=utcnow())) == 1:
+        return
+    holder = session.scalar(select(RunLock.owner).where(RunLock.run_id == run_id))
+    if holder is not None:
+        raise RunLockedError(f"run {run_id}: {owner} no longer holds its lock; {holder} took it")
+
+
+def _changed(session: Session, statement: Any) -> int:
+    """The rows an UPDATE changed."""
+    result: CursorResult[Any] = session.execute(statement)  # type: ignore[assignment]
+    return result.rowcount
 
 
 def release_lock(session: Session, run_id: int, owner: str) -> None:

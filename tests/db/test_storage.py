@@ -6,12 +6,14 @@ from __future__ import annotations
 import csv
 import io
 import json
+import socket
 import threading
 from pathlib import Path
 
 import pytest
 from sqlalchemy import exc, inspect, select, text
 
+from db import repository
 from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
 from db.models import Job, Run, RunLock, utcnow
 from db.repository import STALE_AFTER, RunLockedError, acquire_lock, heartbeat, release_lock
@@ -138,6 +140,59 @@ def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) ->
         release_lock(s, run_id, "here:2")
     with session_scope(engine) as s:
         assert s.get(RunLock, run_id) is None
+
+
+def test_a_coordinator_whose_lock_was_taken_over_is_told_at_its_heartbeat(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, "frozen:1")
+        s.flush()
+        lock = s.get(RunLock, run_id)
+        assert lock is not None
+        lock.heartbeat_at = utcnow() - STALE_AFTER * 2  # frozen past the staleness
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, "here:2")
+    with (
+        pytest.raises(RunLockedError, match="no longer holds its lock"),
+        session_scope(engine) as s,
+    ):
+        heartbeat(s, run_id, "frozen:1")
+    with session_scope(engine) as s:
+        heartbeat(s, run_id, "here:2")
+        lock = s.get(RunLock, run_id)
+        assert lock is not None and lock.owner == "here:2"
+
+
+def test_two_coordinators_that_find_a_lock_stale_do_not_both_take_it(
+    url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SQLite has no `FOR UPDATE`: a coordinator reads the lock, another takes it over and
+    commits meanwhile, then the first tries to take it too and is refused."""
+    if not is_sqlite(url):
+        pytest.skip("PostgreSQL's FOR UPDATE makes the second wait for the first")
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, f"{socket.gethostname()}:999999999")  # a process gone from here
+
+    owner_is_dead_here = repository._owner_is_dead_here
+
+    def the_other_takes_it_first(owner: str) -> bool:
+        monkeypatch.setattr(repository, "_owner_is_dead_here", owner_is_dead_here)
+        with session_scope(make_engine(url)) as other:
+            acquire_lock(other, run_id, "other:3")
+        return True  # what this coordinator saw: its owner is gone
+
+    with monkeypatch.context() as m:
+        m.setattr(repository, "_owner_is_dead_here", the_other_takes_it_first)
+        with pytest.raises(RunLockedError, match="just taken"), session_scope(engine) as s:
+            acquire_lock(s, run_id, "here:2")
+    with session_scope(engine) as s:
+        lock = s.get(RunLock, run_id)
+        assert lock is not None and lock.owner == "other:3"
 
 
 def test_the_readonly_engine_refuses_every_write(url: str) -> None:
