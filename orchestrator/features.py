@@ -123,11 +123,22 @@ class FeatureStore:
         """Store the model's mean features and mean env return (for the views and `pool`), from
         its selection episodes on the run's env: those `written` (a new model's, from
         `repository.add_model_episodes`) when there, else read back."""
-        key = (model.id, self.env_id, EpisodePurpose.SELECTION)
+        episodes = self.selection_episodes(session, model.id, written)
+        _, model.features, model.return_mean = self.description(episodes)
+
+    def selection_episodes(
+        self,
+        session: Session,
+        model_id: int,
+        written: Mapping[EpisodeKey, EpisodeTable] | None = None,
+    ) -> EpisodeTable:
+        """The model's selection episodes on the run's env: those `written` (a new model's,
+        from `repository.add_model_episodes`) when there, else read back."""
+        key = (model_id, self.env_id, EpisodePurpose.SELECTION)
         episodes = written.get(key) if written is not None else None
         if episodes is None:
-            episodes = repo.episodes_of(session, [model.id], self.env_id)
-        _, model.features, model.return_mean = self.description(episodes)
+            episodes = repo.episodes_of(session, [model_id], self.env_id)
+        return episodes
 
     def description(self, episodes: EpisodeTable) -> tuple[FloatArray, dict[str, float], float]:
         """A model's normalised `(M, K)` features, their mean by feature name and its mean env

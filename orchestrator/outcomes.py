@@ -308,22 +308,7 @@ class OutcomeWriter:
     def _add_model(
         self, session: Session, job: TrackedJob, *, timesteps: int, digest: str, path: Path
     ) -> Model:
-        train = job.spec.train
-        if train is None:
-            raise repo.StoredStateError(f"job {job.job_id} trains nothing: it makes no model")
-        model = Model(
-            run_id=self.run_id,
-            job_id=job.job_id,
-            origin=TRAINED_ORIGIN[job.kind],
-            parent_id=job.spec.parent_model_id,
-            algo=train.algo,
-            env_id=train.env_id,
-            weights=dict(train.weights),
-            seed=job.seed,
-            timesteps=timesteps,
-            artifact_hash=digest,
-            artifact_path=str(path),
-        )
+        model = Model(**_model_row(self.run_id, job, timesteps=timesteps, digest=digest, path=path))
         session.add(model)
         session.flush()
         return model
@@ -404,23 +389,13 @@ def _store_new_models(
     each job's new state and, once the scales are known, each model's normalised features."""
     values, rows = [], [one.job.job_id for one in trained]
     for one in trained:
-        train, result = one.job.spec.train, one.outcome.result
-        if train is None or result is None or result.model_hash is None:
+        result = one.outcome.result
+        if result is None or result.model_hash is None:
             raise repo.StoredStateError(f"job {one.job.job_id}: a training made no model")
         values.append(
-            {
-                "run_id": run_id,
-                "job_id": one.job.job_id,
-                "origin": TRAINED_ORIGIN[one.job.kind],
-                "parent_id": one.job.spec.parent_model_id,
-                "algo": train.algo,
-                "env_id": train.env_id,
-                "weights": dict(train.weights),
-                "seed": one.job.seed,
-                "timesteps": result.timesteps,
-                "artifact_hash": result.model_hash,
-                "artifact_path": str(one.path),
-            }
+            _model_row(
+                run_id, one.job, timesteps=result.timesteps, digest=result.model_hash, path=one.path
+            )
         )
     # One executemany, then the ids by job: a RETURNING in parameter order would make
     # SQLite insert row by row. No other model is any of these jobs' (none is done).
@@ -443,9 +418,7 @@ def _store_new_models(
     if features.space.scales is not None:
         described = []
         for model_id in model_ids:
-            table = written.get((model_id, features.env_id, EpisodePurpose.SELECTION))
-            if table is None:
-                table = repo.episodes_of(session, [model_id], features.env_id)
+            table = features.selection_episodes(session, model_id, written)
             normalised[model_id], mean, return_mean = features.description(table)
             described.append({"id": model_id, "features": mean, "return_mean": return_mean})
         session.execute(update(Model), described)
@@ -455,6 +428,28 @@ def _store_new_models(
         lifecycle.settle_job(one.row, model_id=model_id)
         states[one.job.job_id] = one.row.state
     return states, normalised
+
+
+def _model_row(
+    run_id: int, job: TrackedJob, *, timesteps: int, digest: str, path: Path
+) -> dict[str, Any]:
+    """The `models` row of the model training job `job` made (or took from a reused job)."""
+    train = job.spec.train
+    if train is None:
+        raise repo.StoredStateError(f"job {job.job_id} trains nothing: it makes no model")
+    return {
+        "run_id": run_id,
+        "job_id": job.job_id,
+        "origin": TRAINED_ORIGIN[job.kind],
+        "parent_id": job.spec.parent_model_id,
+        "algo": train.algo,
+        "env_id": train.env_id,
+        "weights": dict(train.weights),
+        "seed": job.seed,
+        "timesteps": timesteps,
+        "artifact_hash": digest,
+        "artifact_path": str(path),
+    }
 
 
 def _note_task(row: Job, outcome: TaskOutcome) -> None:

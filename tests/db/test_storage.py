@@ -11,7 +11,7 @@ import threading
 from pathlib import Path
 
 import pytest
-from sqlalchemy import exc, inspect, select, text
+from sqlalchemy import Engine, exc, inspect, select, text
 
 from db import repository
 from db.engine import is_sqlite, make_engine, make_readonly_engine, session_scope
@@ -119,6 +119,14 @@ def test_a_job_is_unique_by_what_it_is(url: str) -> None:
         s.flush()
 
 
+def _make_stale(engine: Engine, run_id: int) -> None:
+    """The run's lock as its holder's heartbeat left it long ago."""
+    with session_scope(engine) as s:
+        lock = s.get(RunLock, run_id)
+        assert lock is not None
+        lock.heartbeat_at = utcnow() - STALE_AFTER * 2
+
+
 def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) -> None:
     engine = make_engine(url)
     upgrade(engine)
@@ -127,10 +135,7 @@ def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) ->
         acquire_lock(s, run_id, "elsewhere:1")
     with pytest.raises(RunLockedError), session_scope(engine) as s:
         acquire_lock(s, run_id, "here:2")
-    with session_scope(engine) as s:
-        lock = s.get(RunLock, run_id)
-        assert lock is not None
-        lock.heartbeat_at = utcnow() - STALE_AFTER * 2
+    _make_stale(engine, run_id)
     with session_scope(engine) as s:
         acquire_lock(s, run_id, "here:2")
         heartbeat(s, run_id, "here:2")
@@ -148,10 +153,7 @@ def test_a_coordinator_whose_lock_was_taken_over_is_told_at_its_heartbeat(url: s
     run_id = _run(url)
     with session_scope(engine) as s:
         acquire_lock(s, run_id, "frozen:1")
-        s.flush()
-        lock = s.get(RunLock, run_id)
-        assert lock is not None
-        lock.heartbeat_at = utcnow() - STALE_AFTER * 2  # frozen past the staleness
+    _make_stale(engine, run_id)  # frozen past the staleness
     with session_scope(engine) as s:
         acquire_lock(s, run_id, "here:2")
     with (
@@ -179,17 +181,18 @@ def test_two_coordinators_that_find_a_lock_stale_do_not_both_take_it(
         acquire_lock(s, run_id, f"{socket.gethostname()}:999999999")  # a process gone from here
 
     owner_is_dead_here = repository._owner_is_dead_here
+    looked: list[str] = []
 
     def the_other_takes_it_first(owner: str) -> bool:
-        monkeypatch.setattr(repository, "_owner_is_dead_here", owner_is_dead_here)
-        with session_scope(make_engine(url)) as other:
-            acquire_lock(other, run_id, "other:3")
-        return True  # what this coordinator saw: its owner is gone
+        if not looked:  # this coordinator's look at the owner: the other takes the lock now
+            looked.append(owner)
+            with session_scope(make_engine(url)) as other:
+                acquire_lock(other, run_id, "other:3")
+        return owner_is_dead_here(owner)
 
-    with monkeypatch.context() as m:
-        m.setattr(repository, "_owner_is_dead_here", the_other_takes_it_first)
-        with pytest.raises(RunLockedError, match="just taken"), session_scope(engine) as s:
-            acquire_lock(s, run_id, "here:2")
+    monkeypatch.setattr(repository, "_owner_is_dead_here", the_other_takes_it_first)
+    with pytest.raises(RunLockedError, match="just taken"), session_scope(engine) as s:
+        acquire_lock(s, run_id, "here:2")
     with session_scope(engine) as s:
         lock = s.get(RunLock, run_id)
         assert lock is not None and lock.owner == "other:3"
