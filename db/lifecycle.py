@@ -3,10 +3,13 @@ run's or an iteration's state.
 
 The legal transitions are data (`JOB_TRANSITIONS`, `RUN_TRANSITIONS`, `ITERATION_TRANSITIONS`);
 every function here checks its move against them and raises `IllegalTransitionError` (nothing
-is changed) for any other. Like the rest of `db`, each function adds to the caller's session
-(`db.engine.session_scope`), so that a transition and whatever is written with it commit or roll
-back together. The coordinator's side (`orchestrator.jobs`, `orchestrator.coordinator`,
-`orchestrator.recording`) decides which move to make; this module decides whether it may.
+is changed) for any other. The batch functions (`start_jobs`, `settle_jobs`) check it in the
+statement: one conditional UPDATE whose WHERE holds the legal source states, in a savepoint, so
+that a batch moves whole or not at all, and a row another writer moved meanwhile is refused.
+Like the rest of `db`, each function adds to the caller's session (`db.engine.session_scope`), so
+that a transition and whatever is written with it commit or roll back together. The coordinator's
+side (`orchestrator.jobs`, `orchestrator.coordinator`, `orchestrator.recording`) decides which move
+to make; this module decides whether it may.
 
     job:  (new) -> pending -> running -> done | failed
           running -> pending        an attempt failed with attempts left; resume; Ctrl-C
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import Update, bindparam, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from db.models import Iteration, Job, Model, Run, utcnow
@@ -127,15 +130,86 @@ def add_jobs(
     return rows
 
 
-def start_job(job: Job, *, task_id: str) -> None:
-    """An attempt of `job` is submitted as task `task_id`: `pending -> running`, or, for a done
-    job trained again to remake its artifact, `done -> running` (its model is kept)."""
-    _check(JOB_TRANSITIONS, "job", job.id, job.state, JobState.RUNNING)
-    if job.state == JobState.DONE and job.model_id is None:
-        raise StoredStateError(f"job {job.id} is done without a model")
-    job.state = JobState.RUNNING
-    job.attempts += 1
-    job.started_at, job.ray_task_id = utcnow(), task_id
+def start_jobs(session: Session, task_ids: Mapping[int, str]) -> None:
+    """The jobs of `task_ids` (job id -> the task id of its submitted attempt) are running:
+    `pending -> running`, or, for a done job trained again to remake its artifact, `done ->
+    running` (its model is kept); attempts + 1, `started_at`, `ray_task_id`. One conditional
+    UPDATE for them all (`_moved`): a job in another state is refused, and none is changed."""
+    if not task_ids:
+        return
+    now = utcnow()
+    params = [{"job_id": j, "task_id": task, "now": now} for j, task in task_ids.items()]
+    _moved(session, _START, params, JobState.RUNNING)
+
+
+ATTEMPT_COLUMNS = frozenset(
+    {
+        "host",
+        "node_id",
+        "finished_at",
+        "worker_started_at",
+        "worker_finished_at",
+        "train_seconds",
+        "eval_seconds",
+        "resumed_from",
+    }
+)
+"""The columns of a job's attempt that its task reported: where and when it ran, what its
+result took (`settle_jobs`)."""
+
+# The batch moves' statements, built once: building one costs more than running it
+# (docs/BENCHMARKS.md, "Statements built once"). The legal source states are in the WHERE
+# (OR, not IN: an executemany takes no expanding IN).
+_START = (
+    update(Job)
+    .where(
+        Job.id == bindparam("job_id"),
+        or_(*(Job.state == s for s, targets in JOB_TRANSITIONS.items() if _J.RUNNING in targets)),
+        or_(Job.state != JobState.DONE, Job.model_id.is_not(None)),
+    )
+    .values(
+        state=JobState.RUNNING,
+        attempts=Job.attempts + 1,
+        started_at=bindparam("now"),
+        ray_task_id=bindparam("task_id"),
+    )
+)
+_SETTLE = (
+    update(Job)
+    .where(
+        Job.id == bindparam("job_id"),
+        Job.state == JobState.RUNNING,
+        or_(Job.model_id.is_(None), Job.model_id == bindparam("model_id")),
+    )
+    .values(
+        state=JobState.DONE,
+        model_id=bindparam("model_id"),
+        error=None,
+        traceback=None,
+        log_tail=None,
+        **{name: bindparam(f"a_{name}") for name in sorted(ATTEMPT_COLUMNS)},
+    )
+)
+
+
+def settle_jobs(
+    session: Session, made: Mapping[int, int], *, attempts: Mapping[int, Mapping[str, Any]]
+) -> None:
+    """The running jobs of `made` (job id -> the model it trained) are done with their models,
+    as `settle_job` without a reuse, each with its attempt's columns (`attempts[job_id]`, the
+    keys of `ATTEMPT_COLUMNS`). One conditional UPDATE for them all (`_moved`): a job not
+    running, or one that made another model before, is refused, and none is changed."""
+    if not made:
+        return
+    for job_id in made:
+        if set(attempts[job_id]) != ATTEMPT_COLUMNS:
+            raise ValueError(f"job {job_id}: an attempt's columns are {sorted(ATTEMPT_COLUMNS)}")
+    params = [
+        {"job_id": job_id, "model_id": model_id}
+        | {f"a_{name}": value for name, value in attempts[job_id].items()}
+        for job_id, model_id in made.items()
+    ]
+    _moved(session, _SETTLE, params, JobState.DONE, made)
 
 
 def settle_job(job: Job, *, model_id: int, reused_job_id: int | None = None) -> None:
@@ -198,13 +272,69 @@ def reusable_jobs(session: Session, training_keys: Collection[str]) -> dict[str,
     """Per key of `training_keys`, the first done job (of any run, lowest id) with it whose
     model is stored (the one it trained, or for an evaluation the one it evaluated); keys never
     done here are left out. One query for a batch of submissions."""
-    query = (
-        select(Job.training_key, func.min(Job.id))
-        .join(Model, Job.model_id == Model.id)
-        .where(Job.training_key.in_(list(training_keys)), Job.state == JobState.DONE)
-        .group_by(Job.training_key)
+    found = session.execute(_REUSABLE, {"keys": list(training_keys)})
+    return {key: job_id for key, job_id in found if key is not None}
+
+
+_REUSABLE = (
+    select(Job.training_key, func.min(Job.id))
+    .join(Model, Job.model_id == Model.id)
+    .where(Job.training_key.in_(bindparam("keys", expanding=True)), Job.state == JobState.DONE)
+    .group_by(Job.training_key)
+)
+
+
+def _moved(
+    session: Session,
+    statement: Update,
+    params: list[dict[str, Any]],
+    target: JobState,
+    made: Mapping[int, int] | None = None,
+) -> None:
+    """Run a conditional UPDATE of jobs (one row per parameter set) in a savepoint; when it
+    changes fewer rows than it names, roll it back and raise for the first job it refused.
+    Rows of those jobs the session holds are expired: the statement wrote past them."""
+    session.flush()  # what the session holds goes first
+    job_ids = [p["job_id"] for p in params]
+    # A driver that cannot count an executemany's rows (psycopg2) has them checked first.
+    counted = session.get_bind().dialect.supports_sane_multi_rowcount
+    if not counted and (refused := _refusal(session, job_ids, target, made or {})):
+        raise refused
+    nested = session.begin_nested()
+    changed = session.connection().execute(statement, params).rowcount
+    if not counted or changed == len(params):
+        nested.commit()
+        moved = frozenset(job_ids)
+        for row in [o for o in session.identity_map.values() if isinstance(o, Job)]:
+            if row.id in moved:
+                session.expire(row)
+        return
+    nested.rollback()
+    raise _refusal(session, job_ids, target, made or {}) or StoredStateError(
+        f"jobs {sorted(job_ids)}: a conditional update changed {changed} of them"
     )
-    return {key: job_id for key, job_id in session.execute(query) if key is not None}
+
+
+def _refusal(
+    session: Session, job_ids: Sequence[int], target: JobState, made: Mapping[int, int]
+) -> StoredStateError | None:
+    """Why a move of `job_ids` to `target` is refused: the error for the first job whose stored
+    row refuses it (`made`: the models of a move to done), None when none does."""
+    query = select(Job.id, Job.state, Job.model_id).where(Job.id.in_(job_ids))
+    stored = {job_id: (state, model_id) for job_id, state, model_id in session.execute(query)}
+    for job_id in sorted(job_ids):
+        if job_id not in stored:
+            return StoredStateError(f"job {job_id} does not exist in this database")
+        state, model_id = stored[job_id]
+        if target not in JOB_TRANSITIONS[state] or (
+            target == JobState.DONE and state == JobState.PENDING
+        ):
+            return IllegalTransitionError("job", job_id, state, target)
+        if target == JobState.RUNNING and state == JobState.DONE and model_id is None:
+            return StoredStateError(f"job {job_id} is done without a model")
+        if target == JobState.DONE and model_id is not None and model_id != made[job_id]:
+            return StoredStateError(f"job {job_id} made model {model_id}, not {made[job_id]}")
+    return None
 
 
 # Runs and iterations -----------------------------------------------------------------------------

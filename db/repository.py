@@ -6,6 +6,7 @@ however many rows it touches, commits or rolls back as one transaction.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import os
@@ -19,6 +20,8 @@ from sqlalchemy import (
     ColumnElement,
     Connection,
     CursorResult,
+    Insert,
+    bindparam,
     delete,
     func,
     insert,
@@ -164,13 +167,14 @@ def trained_steps(session: Session, run_id: int) -> int:
 def jobs_by_id(session: Session, job_ids: Collection[int], *, specs: bool = True) -> list[Job]:
     """The jobs `job_ids`, in one query; each must exist. `specs=False` leaves their specs
     unread until used (a state change needs none; a stage's specs are most of its rows)."""
-    query = select(Job).where(Job.id.in_(list(job_ids)))
-    if not specs:
-        query = query.options(defer(Job.spec))
-    jobs = list(session.scalars(query))
+    jobs = list(session.scalars(_JOBS if specs else _JOBS_NO_SPEC, {"ids": list(job_ids)}))
     if missing := set(job_ids) - {job.id for job in jobs}:
         raise StoredStateError(f"jobs {sorted(missing)} do not exist in this database")
     return jobs
+
+
+_JOBS = select(Job).where(Job.id.in_(bindparam("ids", expanding=True)))
+_JOBS_NO_SPEC = _JOBS.options(defer(Job.spec))  # built once: building costs more than running
 
 
 def episode_copies(
@@ -195,6 +199,12 @@ def iteration_row(session: Session, run_id: int, index: int) -> Iteration | None
     return session.scalar(
         select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index)
     )
+
+
+def iterations_through(session: Session, run_id: int, index: int) -> dict[int, Iteration]:
+    """The run's iterations up to `index` (included), by index, in one query."""
+    query = select(Iteration).where(Iteration.run_id == run_id, Iteration.index <= index)
+    return {it.index: it for it in session.scalars(query)}
 
 
 def last_iteration(session: Session, run_id: int) -> Iteration | None:
@@ -342,7 +352,7 @@ def _insert_arrays(connection: Connection, episodes: Sequence[Any]) -> list[dict
         for key, group in itertools.groupby(episodes, key=lambda e: tuple(e[:3]))
     ]
     if arrays:
-        connection.execute(insert(EpisodeArrays), arrays)
+        connection.execute(_insert(EpisodeArrays.__table__), arrays)
     return arrays
 
 
@@ -489,7 +499,13 @@ def _bulk_insert(session: Session, table: Any, rows: list[dict[str, Any]]) -> No
     """Core executemany on the session's connection (same transaction), skipping the ORM's
     per-row bookkeeping: an iteration over a large pool writes hundreds of thousands of rows."""
     if rows:
-        session.connection().execute(insert(table), rows)
+        session.connection().execute(_insert(table), rows)
+
+
+@functools.cache
+def _insert(table: Any) -> Insert:
+    """`insert(table)`, built once per table (the hot path of a stage)."""
+    return insert(table)
 
 
 def add_support_sets(session: Session, rows: list[dict[str, Any]]) -> None:

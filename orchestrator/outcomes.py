@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Engine, exc, func, insert, select, update
+from sqlalchemy import Engine, Table, bindparam, exc, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from db import lifecycle
@@ -170,9 +170,7 @@ class OutcomeWriter:
     def started(self, submitted: Sequence[tuple[TrackedJob, str]]) -> None:
         """Jobs submitted, each as its task id: running, in one transaction."""
         with session_scope(self.engine) as session:
-            rows = _rows(session, [job.job_id for job, _ in submitted])
-            for job, task_id in submitted:
-                lifecycle.start_job(rows[job.job_id], task_id=task_id)
+            lifecycle.start_jobs(session, {job.job_id: task_id for job, task_id in submitted})
 
     def reuse(self, job: TrackedJob, done_id: int) -> bool:
         """Store what job `done_id` (done before, in this or another run, with the same
@@ -224,18 +222,22 @@ class OutcomeWriter:
             with _kept_apart(self.log, job, errors):
                 paths[job.job_id] = _written_artifact(self.storage, outcome)
         with session_scope(self.engine) as session:
-            rows = _rows(session, [outcome.key for _, outcome in outcomes])
-            trained: list[_Trained] = []
-            normalised: dict[int, FloatArray] = {}
-            for job, outcome in outcomes:
-                if job.job_id not in paths:
-                    continue  # its artifact could not be written
-                row, path = rows[job.job_id], paths[job.job_id]
-                if path is not None and not job.evaluates and not job.remake:
-                    trained.append(_Trained(job, row, outcome, path))
-                    continue
-                one = partial(self._store, session, row, job, outcome, path)
+            trained = [
+                _Trained(job, outcome, path)
+                for job, outcome in outcomes
+                if (path := paths.get(job.job_id)) is not None
+                and not job.evaluates
+                and not job.remake
+            ]
+            bulk = {t.job.job_id for t in trained}
+            apart = [(j, o) for j, o in outcomes if j.job_id in paths and j.job_id not in bulk]
+            rows = _rows(session, [job.job_id for job, _ in apart])
+            for job, outcome in apart:
+                one = partial(
+                    self._store, session, rows[job.job_id], job, outcome, paths[job.job_id]
+                )
                 _store_apart(session, self.log, job, one, states, errors)
+            normalised: dict[int, FloatArray] = {}
             if trained:
                 try:
                     with session.begin_nested():
@@ -247,8 +249,11 @@ class OutcomeWriter:
                 except Exception as err:  # one of them: find it, keeping the others
                     if _database_error(err):
                         raise
+                    rows = _rows(session, sorted(bulk))
                     for t in trained:
-                        one = partial(self._store, session, t.row, t.job, t.outcome, t.path)
+                        one = partial(
+                            self._store, session, rows[t.job.job_id], t.job, t.outcome, t.path
+                        )
                         _store_apart(session, self.log, t.job, one, states, errors)
         self.features.remember(normalised)  # committed: `normalised` need not read them back
         return StoredOutcomes(states, errors[0] if errors else None)
@@ -339,7 +344,6 @@ class _Trained:
     """An outcome that made a new model, its artifact written at `path`."""
 
     job: TrackedJob
-    row: Job
     outcome: TaskOutcome
     path: Path
 
@@ -356,6 +360,8 @@ class StoredOutcomes:
 
 def _rows(session: Session, job_ids: Sequence[int]) -> dict[int, Job]:
     """The rows of jobs whose state changes, by id (their specs are known: `TrackedJob`)."""
+    if not job_ids:
+        return {}
     return {job.id: job for job in repo.jobs_by_id(session, job_ids, specs=False)}
 
 
@@ -381,13 +387,28 @@ def _remade(row: Job, model: Model, digest: str, path: Path) -> JobState:
     return row.state
 
 
+# The statements of `_store_new_models`, built once (docs/BENCHMARKS.md, "Statements built once").
+# Core, on the table: the ORM's bulk INSERT and UPDATE by primary key cost several times more.
+_MODELS = cast(Table, Model.__table__)
+_LAST_MODEL = select(func.max(_MODELS.c.id))
+_NEW_MODEL = insert(_MODELS)
+_MODELS_MADE = select(_MODELS.c.job_id, _MODELS.c.id).where(
+    _MODELS.c.id > bindparam("after"), _MODELS.c.job_id.in_(bindparam("jobs", expanding=True))
+)
+_DESCRIBED = (
+    update(_MODELS)
+    .where(_MODELS.c.id == bindparam("model_id"))
+    .values(features=bindparam("features"), return_mean=bindparam("return_mean"))
+)
+
+
 def _store_new_models(
     session: Session, trained: Sequence[_Trained], run_id: int, features: FeatureStore
 ) -> tuple[dict[int, JobState], dict[int, FloatArray]]:
     """The new models of several trainings, their episodes and descriptions, in a few
     statements for them all (the hot path of a stage: docs/BENCHMARKS.md, "Scale"); returns
     each job's new state and, once the scales are known, each model's normalised features."""
-    values, rows = [], [one.job.job_id for one in trained]
+    values, job_ids = [], [one.job.job_id for one in trained]
     for one in trained:
         result = one.outcome.result
         if result is None or result.model_hash is None:
@@ -399,13 +420,13 @@ def _store_new_models(
         )
     # One executemany, then the ids by job: a RETURNING in parameter order would make
     # SQLite insert row by row. No other model is any of these jobs' (none is done).
-    before = session.scalar(select(func.max(Model.id))) or 0  # models.job_id has no index
-    session.execute(insert(Model), values)
-    query = select(Model.job_id, Model.id).where(Model.id > before, Model.job_id.in_(rows))
-    found = session.execute(query).tuples().all()
+    connection = session.connection()
+    before = connection.scalar(_LAST_MODEL) or 0  # models.job_id has no index
+    connection.execute(_NEW_MODEL, values)
+    found = connection.execute(_MODELS_MADE, {"after": before, "jobs": job_ids}).tuples().all()
     made: dict[int | None, int] = dict(found)
     if len(found) != len(trained) or len(made) != len(trained):
-        raise repo.StoredStateError(f"jobs {sorted(rows)} made {len(found)} models")
+        raise repo.StoredStateError(f"jobs {sorted(job_ids)} made {len(found)} models")
     model_ids = [made[one.job.job_id] for one in trained]
     episodes = [
         row
@@ -420,14 +441,12 @@ def _store_new_models(
         for model_id in model_ids:
             table = features.selection_episodes(session, model_id, written)
             normalised[model_id], mean, return_mean = features.description(table)
-            described.append({"id": model_id, "features": mean, "return_mean": return_mean})
-        session.execute(update(Model), described)
-    states = {}
-    for one, model_id in zip(trained, model_ids, strict=True):
-        _note_task(one.row, one.outcome)
-        lifecycle.settle_job(one.row, model_id=model_id)
-        states[one.job.job_id] = one.row.state
-    return states, normalised
+            described.append({"model_id": model_id, "features": mean, "return_mean": return_mean})
+        connection.execute(_DESCRIBED, described)
+    models = {one.job.job_id: model_id for one, model_id in zip(trained, model_ids, strict=True)}
+    attempts = {one.job.job_id: attempt_columns(one.outcome) for one in trained}
+    lifecycle.settle_jobs(session, models, attempts=attempts)
+    return dict.fromkeys(models, JobState.DONE), normalised
 
 
 def _model_row(
@@ -452,15 +471,31 @@ def _model_row(
     }
 
 
+def attempt_columns(outcome: TaskOutcome) -> dict[str, Any]:
+    """Where and when the outcome's task ran, and what its result took: the job's columns of
+    `db.lifecycle.ATTEMPT_COLUMNS` (those of the result None when there is none)."""
+    result = outcome.result
+    return {
+        "host": outcome.host,
+        "node_id": outcome.node_id,
+        "finished_at": utcnow(),
+        "worker_started_at": _utc(outcome.started_at),
+        "worker_finished_at": _utc(outcome.finished_at),
+        "train_seconds": None if result is None else result.train_seconds,
+        "eval_seconds": None if result is None else result.eval_seconds,
+        "resumed_from": None if result is None else result.resumed_from,
+    }
+
+
 def _note_task(row: Job, outcome: TaskOutcome) -> None:
-    """Where and when the outcome's task ran, and what its result took."""
-    row.host, row.node_id = outcome.host, outcome.node_id
-    row.finished_at = utcnow()
-    row.worker_started_at = _utc(outcome.started_at)
-    row.worker_finished_at = _utc(outcome.finished_at)
-    if (result := outcome.result) is not None:
-        row.train_seconds, row.eval_seconds = result.train_seconds, result.eval_seconds
-        row.resumed_from = result.resumed_from
+    """The outcome's attempt columns on its job's row (`attempt_columns`); a failed attempt
+    leaves those of the result as they were."""
+    for name, value in attempt_columns(outcome).items():
+        if outcome.result is not None or name not in _RESULT_COLUMNS:
+            setattr(row, name, value)
+
+
+_RESULT_COLUMNS = frozenset({"train_seconds", "eval_seconds", "resumed_from"})
 
 
 @contextmanager

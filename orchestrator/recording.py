@@ -382,9 +382,13 @@ def read_update_inputs(
     be decided again (tests/orchestrator/test_sequential.py). For t = T + 1, after the last
     iteration T, what the final retraining's decision reads: `done` are its learners, w and
     alpha are iteration T's next ones."""
-    it = repo.iteration_row(session, run_id, t)
-    if it is None:
-        last = repo.get_iteration(session, run_id, t - 1)
+    rows = repo.iterations_through(session, run_id, t)  # every one this update reads
+
+    def stored(index: int) -> Iteration:  # one that must exist (else get_iteration raises)
+        return rows.get(index) or repo.get_iteration(session, run_id, index)
+
+    if (it := rows.get(t)) is None:
+        last = stored(t - 1)
         weights, alphas = last.weights_next, last.alphas_next
         if weights is None or alphas is None:
             raise repo.StoredStateError(f"run {run_id}: iteration {t - 1} is not updated")
@@ -411,9 +415,9 @@ def read_update_inputs(
     )
     sequential = config.selection_rule().sequential
     incumbent, incumbent_episodes = None, None
-    previous = repo.iteration_row(session, run_id, t - 1) if t > 0 else None
+    previous = rows.get(t - 1)
     if previous is not None and previous.best_iteration is not None:
-        best = repo.get_iteration(session, run_id, previous.best_iteration)
+        best = stored(previous.best_iteration)
         # Rows written before schema 0005 compared `subdominance`, then the same value.
         best_J = best.subdominance if best.chosen_subdominance is None else best.chosen_subdominance
         gamma = decision_gamma(best, sequential=sequential)
@@ -422,8 +426,7 @@ def read_update_inputs(
         incumbent = BestSoFar(best.index, previous.best_model_id, gamma, best_J)
         incumbent_episodes = features.normalised(session, [incumbent.model_id])[incumbent.model_id]
     recent = tuple(
-        None if (row := repo.iteration_row(session, run_id, i)) is None
-        else decision_gamma(row, sequential=sequential)
+        None if (row := rows.get(i)) is None else decision_gamma(row, sequential=sequential)
         for i in range(t - config.patience + 1, t)
     )  # fmt: skip
     return UpdateInputs(

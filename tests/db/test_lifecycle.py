@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 from sqlalchemy import Engine, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, object_session
 
 from db import lifecycle
 from db.engine import make_engine, session_scope
@@ -88,10 +88,16 @@ def _stored(engine: Engine, job_id: int) -> Job:
         return job
 
 
+def _session_of(row: object) -> Session:
+    session = object_session(row)
+    assert session is not None
+    return session
+
+
 def _aim(target: JobState, model_id: int) -> Callable[[Job], object]:
     """The contract's move that takes a job to `target`."""
     if target == JobState.RUNNING:
-        return lambda job: lifecycle.start_job(job, task_id="task")
+        return lambda job: lifecycle.start_jobs(_session_of(job), {job.id: "task"})
     if target == JobState.DONE:
         return lambda job: lifecycle.settle_job(
             job, model_id=job.model_id or model_id, reused_job_id=None
@@ -184,7 +190,7 @@ def test_a_failed_attempt_is_retried_until_the_attempts_are_spent(engine: Engine
         with session_scope(engine) as session:
             job = session.get(Job, job_id)
             assert job is not None
-            lifecycle.start_job(job, task_id="t")
+            lifecycle.start_jobs(session, {job.id: "t"})
             states.append(
                 lifecycle.fail_attempt(
                     job, error="boom", traceback="tb", log_tail="tail", max_attempts=MAX_ATTEMPTS
@@ -200,7 +206,7 @@ def test_a_failed_attempt_is_retried_until_the_attempts_are_spent(engine: Engine
     )
     with session_scope(engine) as session:  # resume retries it; then it succeeds
         (job,) = lifecycle.retry_failed_jobs(session, stored.run_id)
-        lifecycle.start_job(job, task_id="t")
+        lifecycle.start_jobs(session, {job.id: "t"})
         lifecycle.settle_job(job, model_id=model_id)
     stored = _stored(engine, job_id)
     assert (stored.state, stored.attempts, stored.error, stored.traceback) == (
@@ -218,7 +224,7 @@ def test_a_remake_keeps_the_model_it_made(engine: Engine) -> None:
     with session_scope(engine) as session:
         job = session.get(Job, job_id)
         assert job is not None
-        lifecycle.start_job(job, task_id="again")
+        lifecycle.start_jobs(session, {job.id: "again"})
         assert job.model_id == made
         with pytest.raises(StoredStateError, match="made model"):
             lifecycle.settle_job(job, model_id=model_id)  # another model: refused
@@ -252,9 +258,9 @@ def test_reusable_jobs_are_the_first_done_ones_with_a_model(engine: Engine) -> N
         first, second, _pending = _jobs(session, run, [k, k, p])
         failed, bare = _jobs(session, run, [f, b], iteration=1)
         for job in (first, second):
-            lifecycle.start_job(job, task_id="t")
+            lifecycle.start_jobs(session, {job.id: "t"})
             lifecycle.settle_job(job, model_id=_model(session, run, job).id)
-        lifecycle.start_job(failed, task_id="t")
+        lifecycle.start_jobs(session, {failed.id: "t"})
         lifecycle.fail_attempt(failed, error="e", traceback=None, log_tail=None, max_attempts=1)
         ids = first.id, bare.id
     # A job marked done without a model (a damaged row) is not reusable.
@@ -262,6 +268,113 @@ def test_reusable_jobs_are_the_first_done_ones_with_a_model(engine: Engine) -> N
         session.execute(update(Job).where(Job.id == ids[1]).values(state=JobState.DONE))
     with session_scope(engine) as session:
         assert lifecycle.reusable_jobs(session, [k, p, f, b, "never"]) == {k: ids[0]}
+
+
+def _attempt(host: str) -> dict[str, object]:
+    return dict.fromkeys(lifecycle.ATTEMPT_COLUMNS) | {"host": host, "train_seconds": 1.5}
+
+
+def _batch_move(session: Session, target: JobState, jobs: list[Job], models: list[int]) -> None:
+    """The batch function of the contract that moves `jobs` to `target`."""
+    if target == JobState.RUNNING:
+        lifecycle.start_jobs(session, {job.id: f"task-{job.id}" for job in jobs})
+        return
+    made = {job.id: job.model_id or model for job, model in zip(jobs, models, strict=True)}
+    lifecycle.settle_jobs(session, made, attempts={job.id: _attempt(f"h{job.id}") for job in jobs})
+
+
+def _state_of(session: Session, job_id: int) -> tuple[JobState, int, str | None, str | None]:
+    job = session.get(Job, job_id)
+    assert job is not None
+    return job.state, job.attempts, job.ray_task_id, job.host
+
+
+@pytest.mark.parametrize("target", [JobState.RUNNING, JobState.DONE])
+@pytest.mark.parametrize("current", list(JobState))
+def test_a_batch_moves_every_job_or_none(
+    engine: Engine, current: JobState, target: JobState
+) -> None:
+    """`start_jobs` and `settle_jobs` on a batch of a job that may move and one in `current`:
+    both move when the second may too, else the second's refusal is raised and neither
+    changes (one statement for the batch, in a savepoint)."""
+    legal = target in JOB_TRANSITIONS[current] and (current, target) != (
+        JobState.PENDING,
+        JobState.DONE,
+    )
+    ready = JobState.RUNNING if target == JobState.DONE else JobState.PENDING
+    with session_scope(engine) as session:
+        run = _run(session)
+        jobs = _jobs(session, run, ["one", "two"])
+        models = [_model(session, run).id for _ in jobs]
+    _put(engine, jobs[0].id, ready)
+    _put(engine, jobs[1].id, current)
+    with session_scope(engine) as session:
+        before = [_state_of(session, job.id) for job in jobs]
+    with session_scope(engine) as session:
+        rows = [session.get(Job, job.id) for job in jobs]
+        assert None not in rows
+        if legal:
+            _batch_move(session, target, rows, models)  # type: ignore[arg-type]
+        else:
+            with pytest.raises(IllegalTransitionError) as raised:
+                _batch_move(session, target, rows, models)  # type: ignore[arg-type]
+            assert (raised.value.row_id, raised.value.current) == (jobs[1].id, current)
+            assert raised.value.target == target
+        # The rows the session held read what the statement wrote.
+        expected = [target, target] if legal else [ready, current]
+        assert [row.state for row in rows] == expected  # type: ignore[union-attr]
+    with session_scope(engine) as session:
+        after = [_state_of(session, job.id) for job in jobs]
+    if not legal:
+        assert after == before
+        return
+    assert [state for state, *_ in after] == [target, target]
+    if target == JobState.RUNNING:
+        assert [(a, t) for _, a, t, _ in after] == [
+            (b[1] + 1, f"task-{job.id}") for b, job in zip(before, jobs, strict=True)
+        ]
+    else:
+        assert [h for *_, h in after] == [f"h{job.id}" for job in jobs]
+
+
+def test_settle_jobs_refuses_a_job_that_made_another_model(engine: Engine) -> None:
+    with session_scope(engine) as session:
+        run = _run(session)
+        (job,) = _jobs(session, run, ["remade"])
+        other = _model(session, run).id
+    _put(engine, job.id, JobState.DONE)
+    with session_scope(engine) as session:
+        lifecycle.start_jobs(session, {job.id: "again"})  # a remake keeps its model
+    with pytest.raises(StoredStateError, match="made model"), session_scope(engine) as session:
+        lifecycle.settle_jobs(session, {job.id: other}, attempts={job.id: _attempt("h")})
+    with session_scope(engine) as session:
+        made = session.get(Job, job.id)
+        assert made is not None and made.state == JobState.RUNNING
+        lifecycle.settle_jobs(
+            session, {job.id: made.model_id or 0}, attempts={job.id: _attempt("h")}
+        )
+    stored = _stored(engine, job.id)
+    assert (stored.state, stored.host, stored.train_seconds) == (JobState.DONE, "h", 1.5)
+
+
+def test_start_jobs_refuses_a_done_job_without_a_model_and_a_missing_one(engine: Engine) -> None:
+    with session_scope(engine) as session:
+        run = _run(session)
+        (job,) = _jobs(session, run, ["bare"])
+    with session_scope(engine) as session:
+        session.execute(update(Job).where(Job.id == job.id).values(state=JobState.DONE))
+    with pytest.raises(StoredStateError, match="without a model"), session_scope(engine) as s:
+        lifecycle.start_jobs(s, {job.id: "t"})
+    with pytest.raises(StoredStateError, match="does not exist"), session_scope(engine) as s:
+        lifecycle.start_jobs(s, {job.id + 10**6: "t"})
+
+
+def test_settle_jobs_takes_exactly_the_attempt_columns(engine: Engine) -> None:
+    job_id, model_id = _one_job(engine)
+    _put(engine, job_id, JobState.RUNNING)
+    with pytest.raises(ValueError, match="columns"), session_scope(engine) as session:
+        lifecycle.settle_jobs(session, {job_id: model_id}, attempts={job_id: {"host": "h"}})
+    assert _stored(engine, job_id).state == JobState.RUNNING
 
 
 LEGAL_RUN_MOVES = [

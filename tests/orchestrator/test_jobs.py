@@ -183,14 +183,26 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
     else:
         dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
         raised = "refused"
-        settle = outcomes_module.lifecycle.settle_job
+        settle, settle_all = (
+            outcomes_module.lifecycle.settle_job,
+            outcomes_module.lifecycle.settle_jobs,
+        )
+
+        def refused(job: Job) -> bool:
+            return (job.kind, job.iteration, job.slot) == (JobKind.CANDIDATE, 0, 1)
 
         def refusing(job: Job, **kwargs: Any) -> None:
-            if (job.kind, job.iteration, job.slot) == (JobKind.CANDIDATE, 0, 1):
+            if refused(job):
                 raise StoredStateError(f"job {job.id}: refused")
             settle(job, **kwargs)
 
+        def refusing_all(session: Any, made: dict[int, int], **kwargs: Any) -> None:
+            if any(refused(session.get(Job, job_id)) for job_id in made):
+                raise StoredStateError(f"jobs {sorted(made)}: refused")
+            settle_all(session, made, **kwargs)
+
         monkeypatch.setattr(outcomes_module.lifecycle, "settle_job", refusing)
+        monkeypatch.setattr(outcomes_module.lifecycle, "settle_jobs", refusing_all)
     coordinator = Coordinator(
         engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
     )
@@ -238,10 +250,11 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
 
 def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Path) -> None:
     """The hot path of a stage (docs/BENCHMARKS.md, "Scale"): the trainings one wait returns
-    are stored in one statement of each kind for them all: the jobs read, a savepoint, the
-    highest model id, the models inserted and their ids read, their episodes and arrays, their
-    descriptions (once the scales are known: not for the pool's novices), the jobs settled,
-    the release; each job then names the model it made, with its own episodes."""
+    are stored in one statement of each kind for them all: a savepoint, the highest model id,
+    the models inserted and their ids read, their episodes and arrays, their descriptions (once
+    the scales are known: not for the pool's novices), the jobs settled by one conditional
+    UPDATE in a savepoint of its own (`db.lifecycle.settle_jobs`), the release; no job is read.
+    Each job then names the model it made, with its own episodes."""
     url = f"sqlite:///{tmp_path / 'runs.db'}"
     engine = make_engine(url)
     upgrade(engine)
@@ -265,7 +278,7 @@ def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Pat
 
     coordinator.jobs.writer.store = counted  # type: ignore[method-assign]
     assert coordinator.drive() == RunState.DONE
-    assert per_wait == {3: 9, 6: 10}  # the 3 novices, the 6 candidates: each in one wait
+    assert per_wait == {3: 10, 6: 11}  # the 3 novices, the 6 candidates: each in one wait
     with session_scope(engine) as session:
         trained = session.scalars(select(Job).where(Job.kind.in_(["pool_init", "candidate"])))
         for job in trained:
