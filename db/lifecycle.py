@@ -158,8 +158,8 @@ ATTEMPT_COLUMNS = frozenset(
 result took (`settle_jobs`)."""
 
 # The batch moves' statements, built once: building one costs more than running it
-# (docs/BENCHMARKS.md, "Statements built once"). The legal source states are in the WHERE
-# (OR, not IN: an executemany takes no expanding IN).
+# (docs/DESIGN-NOTES.md, "Hot statements are built once"). The legal source states are in the
+# WHERE (OR, not IN: an executemany takes no expanding IN).
 _START = (
     update(Job)
     .where(

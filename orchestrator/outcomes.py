@@ -387,8 +387,8 @@ def _remade(row: Job, model: Model, digest: str, path: Path) -> JobState:
     return row.state
 
 
-# The statements of `_store_new_models`, built once (docs/BENCHMARKS.md, "Statements built once").
-# Core, on the table: the ORM's bulk INSERT and UPDATE by primary key cost several times more.
+# The statements of `_store_new_models`, built once (docs/DESIGN-NOTES.md, "Hot statements are
+# built once"), in Core on the table: the ORM's bulk INSERT and UPDATE cost several times more.
 _MODELS = cast(Table, Model.__table__)
 _LAST_MODEL = select(func.max(_MODELS.c.id))
 _NEW_MODEL = insert(_MODELS)

@@ -21,6 +21,7 @@ from orchestrator.recording import held_out_result
 
 REPO = Path(__file__).resolve().parent.parent
 DB = REPO / "results" / "results.db"
+SECOND_DB = REPO / "results" / "second.db"
 
 
 def _figures() -> ModuleType:
@@ -125,3 +126,42 @@ def test_the_audits_three_wordings_as_corrected(numbers: dict) -> None:
             )
         ).one()
     assert (round(best, 1), n, ends) == (58.1, 14_140, 0)
+
+
+@pytest.fixture(scope="module")
+def second() -> dict:
+    """The second campaign's committed numbers (docs/data/second_campaign.json)."""
+    committed: dict = json.loads((REPO / "docs" / "data" / "second_campaign.json").read_text())
+    return committed
+
+
+@pytest.mark.slow  # the held-out summaries and bootstraps of every arm
+def test_the_second_campaigns_numbers_are_its_committed_database(second: dict) -> None:
+    from results import second_campaign
+
+    recomputed = second_campaign.second_campaign_numbers(make_readonly_engine(str(SECOND_DB)))
+    assert json.loads(json.dumps(recomputed, default=str)) == second
+
+
+def _paired(c: dict) -> str:
+    return f"{c['mean']:+.1f} [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}]"
+
+
+def test_the_docs_quote_the_second_campaigns_paired_figures(second: dict) -> None:
+    """docs/RESULTS.md's table and the README's headline say what the committed numbers say:
+    MinSub against plain PPO at equal steps, its last checkpoint and the iteration-0 learner."""
+    results = (REPO / "docs" / "RESULTS.md").read_text()
+    readme = (REPO / "README.md").read_text()
+    walker = second["against_minsub"]["comparisons"]["BipedalWalker-v3"]
+    for arm in ("ppo", "ppo-last", "ppo-best-return", "iteration-0"):
+        c = walker[arm]
+        assert c["n"] == 5
+        per_seed = " ".join(f"{x:+.0f}" for x in c["differences"])
+        assert f"| BipedalWalker-v3 | {arm} | 5 | {_paired(c)} | {per_seed} |" in results
+    ppo = walker["ppo"]
+    assert f"+{ppo['mean']:.1f} return on average" in readme
+    assert f"{ppo['ci95'][0]:.1f} to +{ppo['ci95'][1]:.1f}" in readme
+    assert f"Wilcoxon p {ppo['wilcoxon_p']:.2f}" in readme and ppo["wilcoxon_p"] > 0.05
+    assert ppo["seeds_needed"] == 23 and "about 23 seeds" in readme
+    for arm in ("ppo-last", "iteration-0"):  # higher on every seed: the smallest p of 5 seeds
+        assert min(walker[arm]["differences"]) > 0 and walker[arm]["wilcoxon_p"] == 0.0625
