@@ -142,20 +142,19 @@ def start_jobs(session: Session, task_ids: Mapping[int, str]) -> None:
     _moved(session, _START, params, JobState.RUNNING)
 
 
-ATTEMPT_COLUMNS = frozenset(
-    {
-        "host",
-        "node_id",
-        "finished_at",
-        "worker_started_at",
-        "worker_finished_at",
-        "train_seconds",
-        "eval_seconds",
-        "resumed_from",
-    }
-)
-"""The columns of a job's attempt that its task reported: where and when it ran, what its
-result took (`settle_jobs`)."""
+RESULT_COLUMNS = frozenset({"train_seconds", "eval_seconds", "resumed_from"})
+"""The columns of a job's attempt that only a result gives (a failed attempt leaves them as
+they were)."""
+
+ATTEMPT_COLUMNS = RESULT_COLUMNS | {
+    "host",
+    "node_id",
+    "finished_at",
+    "worker_started_at",
+    "worker_finished_at",
+}
+"""The columns of a job's attempt that its task reported: where and when it ran, and
+`RESULT_COLUMNS` (`settle_jobs`)."""
 
 # The batch moves' statements, built once: building one costs more than running it
 # (docs/DESIGN-NOTES.md, "Hot statements are built once"). The legal source states are in the
@@ -202,7 +201,7 @@ def settle_jobs(
     if not made:
         return
     for job_id in made:
-        if set(attempts[job_id]) != ATTEMPT_COLUMNS:
+        if set(attempts.get(job_id, ())) != ATTEMPT_COLUMNS:
             raise ValueError(f"job {job_id}: an attempt's columns are {sorted(ATTEMPT_COLUMNS)}")
     params = [
         {"job_id": job_id, "model_id": model_id}
@@ -215,11 +214,9 @@ def settle_jobs(
 def settle_job(job: Job, *, model_id: int, reused_job_id: int | None = None) -> None:
     """`job` is done with `model_id` (the model it trained, or the one it evaluated): `running ->
     done`, or `pending -> done` when it took job `reused_job_id`'s result instead of running."""
-    if reused_job_id is None and job.state == JobState.PENDING:
-        raise IllegalTransitionError("job", job.id, job.state, JobState.DONE)
-    _check(JOB_TRANSITIONS, "job", job.id, job.state, JobState.DONE)
-    if job.model_id is not None and job.model_id != model_id:
-        raise StoredStateError(f"job {job.id} made model {job.model_id}, not {model_id}")
+    refused = _settle_refusal(job.id, job.state, job.model_id, model_id, reused=reused_job_id)
+    if refused is not None:
+        raise refused
     job.state, job.model_id = JobState.DONE, model_id
     job.error = job.traceback = job.log_tail = None
     if reused_job_id is not None:
@@ -296,17 +293,16 @@ def _moved(
     Rows of those jobs the session holds are expired: the statement wrote past them."""
     session.flush()  # what the session holds goes first
     job_ids = [p["job_id"] for p in params]
-    # A driver that cannot count an executemany's rows (psycopg2) has them checked first.
-    counted = session.get_bind().dialect.supports_sane_multi_rowcount
-    if not counted and (refused := _refusal(session, job_ids, target, made or {})):
-        raise refused
     nested = session.begin_nested()
-    changed = session.connection().execute(statement, params).rowcount
-    if not counted or changed == len(params):
+    connection = session.connection()  # after begin_nested: the session emits the SAVEPOINT here
+    if session.get_bind().dialect.supports_sane_multi_rowcount:
+        changed = connection.execute(statement, params).rowcount
+    else:  # a driver that cannot count an executemany's rows (psycopg2) counts each statement's
+        changed = sum(connection.execute(statement, p).rowcount for p in params)
+    if changed == len(params):
         nested.commit()
-        moved = frozenset(job_ids)
-        for row in [o for o in session.identity_map.values() if isinstance(o, Job)]:
-            if row.id in moved:
+        for job_id in job_ids:  # by identity key: nothing is loaded
+            if (row := session.identity_map.get(Session.identity_key(Job, job_id))) is not None:
                 session.expire(row)
         return
     nested.rollback()
@@ -318,22 +314,43 @@ def _moved(
 def _refusal(
     session: Session, job_ids: Sequence[int], target: JobState, made: Mapping[int, int]
 ) -> StoredStateError | None:
-    """Why a move of `job_ids` to `target` is refused: the error for the first job whose stored
-    row refuses it (`made`: the models of a move to done), None when none does."""
+    """Why a move of `job_ids` to `target` is refused: the error for the first job (lowest id)
+    whose stored row refuses it (`made`: the models of a move to done), None when none does."""
     query = select(Job.id, Job.state, Job.model_id).where(Job.id.in_(job_ids))
     stored = {job_id: (state, model_id) for job_id, state, model_id in session.execute(query)}
     for job_id in sorted(job_ids):
         if job_id not in stored:
             return StoredStateError(f"job {job_id} does not exist in this database")
         state, model_id = stored[job_id]
-        if target not in JOB_TRANSITIONS[state] or (
-            target == JobState.DONE and state == JobState.PENDING
-        ):
-            return IllegalTransitionError("job", job_id, state, target)
-        if target == JobState.RUNNING and state == JobState.DONE and model_id is None:
-            return StoredStateError(f"job {job_id} is done without a model")
-        if target == JobState.DONE and model_id is not None and model_id != made[job_id]:
-            return StoredStateError(f"job {job_id} made model {model_id}, not {made[job_id]}")
+        if target == JobState.DONE:
+            refused = _settle_refusal(job_id, state, model_id, made[job_id], reused=None)
+        else:
+            refused = _start_refusal(job_id, state, model_id)
+        if refused is not None:
+            return refused
+    return None
+
+
+def _start_refusal(job_id: int, state: JobState, model_id: int | None) -> StoredStateError | None:
+    """Why job `job_id` may not go `-> running`, if it may not."""
+    if JobState.RUNNING not in JOB_TRANSITIONS[state]:
+        return IllegalTransitionError("job", job_id, state, JobState.RUNNING)
+    if state == JobState.DONE and model_id is None:
+        return StoredStateError(f"job {job_id} is done without a model")
+    return None
+
+
+def _settle_refusal(
+    job_id: int, state: JobState, model_id: int | None, made: int, *, reused: int | None
+) -> StoredStateError | None:
+    """Why job `job_id` may not be done with model `made` (`reused`: the job whose result it
+    takes instead of running), if it may not."""
+    if JobState.DONE not in JOB_TRANSITIONS[state] or (
+        reused is None and state == JobState.PENDING
+    ):
+        return IllegalTransitionError("job", job_id, state, JobState.DONE)
+    if model_id is not None and model_id != made:
+        return StoredStateError(f"job {job_id} made model {model_id}, not {made}")
     return None
 
 

@@ -201,9 +201,14 @@ def iteration_row(session: Session, run_id: int, index: int) -> Iteration | None
     )
 
 
-def iterations_through(session: Session, run_id: int, index: int) -> dict[int, Iteration]:
-    """The run's iterations up to `index` (included), by index, in one query."""
-    query = select(Iteration).where(Iteration.run_id == run_id, Iteration.index <= index)
+def iterations_between(
+    session: Session, run_id: int, first: int, last: int
+) -> dict[int, Iteration]:
+    """The run's iterations `first` to `last` (both included) that exist, by index, in one
+    query."""
+    query = select(Iteration).where(
+        Iteration.run_id == run_id, Iteration.index >= first, Iteration.index <= last
+    )
     return {it.index: it for it in session.scalars(query)}
 
 

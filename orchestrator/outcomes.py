@@ -169,8 +169,11 @@ class OutcomeWriter:
 
     def started(self, submitted: Sequence[tuple[TrackedJob, str]]) -> None:
         """Jobs submitted, each as its task id: running, in one transaction."""
+        task_ids = {job.job_id: task_id for job, task_id in submitted}
+        if len(task_ids) != len(submitted):
+            raise repo.StoredStateError(f"a job submitted twice in one batch: {submitted}")
         with session_scope(self.engine) as session:
-            lifecycle.start_jobs(session, {job.job_id: task_id for job, task_id in submitted})
+            lifecycle.start_jobs(session, task_ids)
 
     def reuse(self, job: TrackedJob, done_id: int) -> bool:
         """Store what job `done_id` (done before, in this or another run, with the same
@@ -231,12 +234,8 @@ class OutcomeWriter:
             ]
             bulk = {t.job.job_id for t in trained}
             apart = [(j, o) for j, o in outcomes if j.job_id in paths and j.job_id not in bulk]
-            rows = _rows(session, [job.job_id for job, _ in apart])
-            for job, outcome in apart:
-                one = partial(
-                    self._store, session, rows[job.job_id], job, outcome, paths[job.job_id]
-                )
-                _store_apart(session, self.log, job, one, states, errors)
+            one_by_one = partial(self._store_each, session, paths, states, errors)
+            one_by_one(apart)
             normalised: dict[int, FloatArray] = {}
             if trained:
                 try:
@@ -249,14 +248,25 @@ class OutcomeWriter:
                 except Exception as err:  # one of them: find it, keeping the others
                     if _database_error(err):
                         raise
-                    rows = _rows(session, sorted(bulk))
-                    for t in trained:
-                        one = partial(
-                            self._store, session, rows[t.job.job_id], t.job, t.outcome, t.path
-                        )
-                        _store_apart(session, self.log, t.job, one, states, errors)
+                    one_by_one([(t.job, t.outcome) for t in trained])
         self.features.remember(normalised)  # committed: `normalised` need not read them back
         return StoredOutcomes(states, errors[0] if errors else None)
+
+    def _store_each(
+        self,
+        session: Session,
+        paths: Mapping[int, Path | None],
+        states: dict[int, JobState],
+        errors: list[Exception],
+        outcomes: Sequence[tuple[TrackedJob, TaskOutcome]],
+    ) -> None:
+        """`outcomes` one by one, each in a savepoint of its own (`_store_apart`), their rows
+        read in one query."""
+        rows = _rows(session, [job.job_id for job, _ in outcomes])
+        for job, outcome in outcomes:
+            row, path = rows[job.job_id], paths[job.job_id]
+            one = partial(self._store, session, row, job, outcome, path)
+            _store_apart(session, self.log, job, one, states, errors)
 
     def _store(
         self, session: Session, row: Job, job: TrackedJob, outcome: TaskOutcome, path: Path | None
@@ -444,7 +454,7 @@ def _store_new_models(
             described.append({"model_id": model_id, "features": mean, "return_mean": return_mean})
         connection.execute(_DESCRIBED, described)
     models = {one.job.job_id: model_id for one, model_id in zip(trained, model_ids, strict=True)}
-    attempts = {one.job.job_id: attempt_columns(one.outcome) for one in trained}
+    attempts = {one.job.job_id: _attempt_columns(one.outcome) for one in trained}
     lifecycle.settle_jobs(session, models, attempts=attempts)
     return dict.fromkeys(models, JobState.DONE), normalised
 
@@ -471,9 +481,9 @@ def _model_row(
     }
 
 
-def attempt_columns(outcome: TaskOutcome) -> dict[str, Any]:
+def _attempt_columns(outcome: TaskOutcome) -> dict[str, Any]:
     """Where and when the outcome's task ran, and what its result took: the job's columns of
-    `db.lifecycle.ATTEMPT_COLUMNS` (those of the result None when there is none)."""
+    `db.lifecycle.ATTEMPT_COLUMNS` (its `RESULT_COLUMNS` None when there is no result)."""
     result = outcome.result
     return {
         "host": outcome.host,
@@ -490,12 +500,9 @@ def attempt_columns(outcome: TaskOutcome) -> dict[str, Any]:
 def _note_task(row: Job, outcome: TaskOutcome) -> None:
     """The outcome's attempt columns on its job's row (`attempt_columns`); a failed attempt
     leaves those of the result as they were."""
-    for name, value in attempt_columns(outcome).items():
-        if outcome.result is not None or name not in _RESULT_COLUMNS:
+    for name, value in _attempt_columns(outcome).items():
+        if outcome.result is not None or name not in lifecycle.RESULT_COLUMNS:
             setattr(row, name, value)
-
-
-_RESULT_COLUMNS = frozenset({"train_seconds", "eval_seconds", "resumed_from"})
 
 
 @contextmanager

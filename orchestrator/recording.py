@@ -382,7 +382,8 @@ def read_update_inputs(
     be decided again (tests/orchestrator/test_sequential.py). For t = T + 1, after the last
     iteration T, what the final retraining's decision reads: `done` are its learners, w and
     alpha are iteration T's next ones."""
-    rows = repo.iterations_through(session, run_id, t)  # every one this update reads
+    # In one query t, t - 1 and those the stop rule reads; an older best-so-far one by `stored`.
+    rows = repo.iterations_between(session, run_id, min(t - config.patience + 1, t - 1), t)
 
     def stored(index: int) -> Iteration:  # one that must exist (else get_iteration raises)
         return rows.get(index) or repo.get_iteration(session, run_id, index)

@@ -8,9 +8,10 @@ from __future__ import annotations
 import itertools
 import uuid
 from collections.abc import Callable, Iterator
+from datetime import datetime
 
 import pytest
-from sqlalchemy import Engine, update
+from sqlalchemy import Engine, event, update
 from sqlalchemy.orm import Session, object_session
 
 from db import lifecycle
@@ -335,6 +336,70 @@ def test_a_batch_moves_every_job_or_none(
         ]
     else:
         assert [h for *_, h in after] == [f"h{job.id}" for job in jobs]
+
+
+@pytest.mark.parametrize("counted", [True, False], ids=["counted", "psycopg2-like"])
+def test_a_batch_is_one_update_in_a_savepoint_and_names_its_first_refusal(
+    engine: Engine, monkeypatch: pytest.MonkeyPatch, counted: bool
+) -> None:
+    """A legal batch of three is one UPDATE between a SAVEPOINT and its RELEASE, and reads no
+    row (a driver that cannot count an executemany's rows: one UPDATE per job); a batch with
+    two refused jobs raises for the lower id, and changes none of the three."""
+    monkeypatch.setattr(engine.dialect, "supports_sane_multi_rowcount", counted)
+    with session_scope(engine) as session:
+        run = _run(session)
+        jobs = [j.id for j in _jobs(session, run, ["x", "y", "z"])]
+    statements: list[str] = []
+
+    def note(_c: object, _cur: object, sql: str, *_: object) -> None:
+        statements.append(sql.split()[0])
+
+    event.listen(engine, "before_cursor_execute", note)
+    try:
+        with session_scope(engine) as session:
+            lifecycle.start_jobs(session, {job_id: "t" for job_id in jobs})
+    finally:
+        event.remove(engine, "before_cursor_execute", note)
+    updates = ["UPDATE"] * (1 if counted else 3)
+    assert [s for s in statements if s not in ("BEGIN", "COMMIT")] == [
+        "SAVEPOINT",
+        *updates,
+        "RELEASE",
+    ]
+    _put(engine, jobs[1], JobState.FAILED)
+    _put(engine, jobs[2], JobState.FAILED)
+    with session_scope(engine) as session:
+        before = [_state_of(session, job_id) for job_id in jobs]
+    with pytest.raises(IllegalTransitionError) as raised, session_scope(engine) as session:
+        lifecycle.settle_jobs(
+            session,
+            dict.fromkeys(jobs, 1),
+            attempts={job_id: _attempt("h") for job_id in jobs},
+        )
+    assert (raised.value.row_id, raised.value.current) == (jobs[1], JobState.FAILED)
+    with session_scope(engine) as session:
+        assert [_state_of(session, job_id) for job_id in jobs] == before
+
+
+def test_settle_jobs_writes_the_model_the_attempt_and_clears_the_errors(engine: Engine) -> None:
+    job_id, model_id = _one_job(engine)
+    _put(engine, job_id, JobState.RUNNING)
+    with session_scope(engine) as session:
+        session.execute(
+            update(Job).where(Job.id == job_id).values(error="e", traceback="tb", log_tail="t")
+        )
+    attempt = _attempt("node-1") | {"finished_at": datetime(2026, 1, 2, 3, 4, 5)}
+    with session_scope(engine) as session:
+        lifecycle.settle_jobs(session, {job_id: model_id}, attempts={job_id: attempt})
+    stored = _stored(engine, job_id)
+    assert (stored.state, stored.model_id, stored.host, stored.train_seconds) == (
+        JobState.DONE,
+        model_id,
+        "node-1",
+        1.5,
+    )
+    assert (stored.error, stored.traceback, stored.log_tail) == (None, None, None)
+    assert stored.finished_at == datetime(2026, 1, 2, 3, 4, 5)
 
 
 def test_settle_jobs_refuses_a_job_that_made_another_model(engine: Engine) -> None:

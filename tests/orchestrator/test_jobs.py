@@ -9,13 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import event, exc, select
+from sqlalchemy import event, exc, select, update
 
 from db.engine import make_engine, session_scope
 from db.models import EpisodeArrays, Iteration, Job, Model, Run
 from db.repository import StoredStateError, episodes_of, store_episode_arrays
 from db.schema import upgrade
-from db.states import JobKind, JobState, RunState
+from db.states import JobKind, JobState, ModelOrigin, RunState
 from orchestrator import failpoints
 from orchestrator import features as features_module
 from orchestrator import jobs as jobs_module
@@ -168,9 +168,9 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
     """`OutcomeWriter.store`: the candidates' three outcomes come back in one wait and are
     stored in one transaction; the one that cannot be stored rolls back its savepoint and is
     raised once the other two are committed and settled. "no model": a training without a
-    model, found before anything is written; "refused when settled": the storage contract
-    refuses its job's move once the three are written together, which rolls back their
-    savepoint and stores them one by one, each in its own."""
+    model, found before anything is written; "refused when settled": its row names another
+    model, so the storage contract refuses to settle it once the three are written together,
+    which rolls back their savepoint and stores them one by one, each in its own."""
     url = f"sqlite:///{tmp_path / 'runs.db'}"
     engine = make_engine(url)
     upgrade(engine)
@@ -182,27 +182,7 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
         raised = "a training returned no model"
     else:
         dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
-        raised = "refused"
-        settle, settle_all = (
-            outcomes_module.lifecycle.settle_job,
-            outcomes_module.lifecycle.settle_jobs,
-        )
-
-        def refused(job: Job) -> bool:
-            return (job.kind, job.iteration, job.slot) == (JobKind.CANDIDATE, 0, 1)
-
-        def refusing(job: Job, **kwargs: Any) -> None:
-            if refused(job):
-                raise StoredStateError(f"job {job.id}: refused")
-            settle(job, **kwargs)
-
-        def refusing_all(session: Any, made: dict[int, int], **kwargs: Any) -> None:
-            if any(refused(session.get(Job, job_id)) for job_id in made):
-                raise StoredStateError(f"jobs {sorted(made)}: refused")
-            settle_all(session, made, **kwargs)
-
-        monkeypatch.setattr(outcomes_module.lifecycle, "settle_job", refusing)
-        monkeypatch.setattr(outcomes_module.lifecycle, "settle_jobs", refusing_all)
+        raised = "made model"
     coordinator = Coordinator(
         engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
     )
@@ -211,7 +191,19 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
     batches: list[tuple[list[int], int]] = []  # each wait's job ids, and the commits storing them
     store = coordinator.jobs.writer.store
 
+    planted: list[int] = []  # "refused when settled": the model put on slot 1's row
+
     def counted(outcomes: Any) -> Any:
+        slot_1 = [j.job_id for j, _ in outcomes if (j.kind, j.slot) == (JobKind.CANDIDATE, 1)]
+        if fault != "no model" and slot_1:
+            # Behind the coordinator's back, slot 1's row names a model: the contract refuses
+            # to settle it with another, in the wait's bulk savepoint and then one by one.
+            with session_scope(engine) as session:
+                pool = select(Model.id).where(Model.origin == ModelOrigin.POOL)
+                novice = session.scalars(pool).first()
+                assert novice is not None
+                session.execute(update(Job).where(Job.id == slot_1[0]).values(model_id=novice))
+                planted.append(novice)
         before = len(commits)
         try:
             return store(outcomes)
@@ -238,7 +230,8 @@ def test_one_wait_s_outcomes_commit_together_and_a_bad_one_rolls_back_only_itsel
             1: JobState.RUNNING,  # as it was: its outcome was not stored
             2: JobState.DONE,
         }
-        assert candidates[1].model_id is None and candidates[1].finished_at is None
+        assert candidates[1].finished_at is None
+        assert candidates[1].model_id == (planted[0] if planted else None)
         made = {m.job_id for m in session.scalars(select(Model).where(Model.origin == "candidate"))}
         assert made == {candidates[0].id, candidates[2].id}
     assert (candidates[0].id, True) in finished and (candidates[2].id, True) in finished
@@ -269,16 +262,20 @@ def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Pat
     per_wait: dict[int, int] = {}  # trainings in a wait -> statements storing them
     store = coordinator.jobs.writer.store
 
+    read_in_waits: list[str] = []
+
     def counted(outcomes: Any) -> Any:
         before = len(statements)
         stored = store(outcomes)
         if all(job.kind.trains for job, _ in outcomes):
             per_wait[len(outcomes)] = len(statements) - before
+            read_in_waits.extend(statements[before:])
         return stored
 
     coordinator.jobs.writer.store = counted  # type: ignore[method-assign]
     assert coordinator.drive() == RunState.DONE
     assert per_wait == {3: 10, 6: 11}  # the 3 novices, the 6 candidates: each in one wait
+    assert not [sql for sql in read_in_waits if "FROM jobs" in sql]  # no job row is read
     with session_scope(engine) as session:
         trained = session.scalars(select(Job).where(Job.kind.in_(["pool_init", "candidate"])))
         for job in trained:
