@@ -15,7 +15,11 @@ a task's end (its worker's clock, `jobs.worker_finished_at`) to its result commi
 coordinator's time per result (`JobRunner._store`: one transaction for the outcomes of one wait,
 shared between them) and per submission (`JobRunner._start`, with its share of the transaction
 that marks a batch of submissions running; the reuse lookup, one query per batch, is outside
-it), timed by wrappers set here, and the coordinator thread's CPU time per result.
+it), timed by wrappers set here, and the coordinator thread's CPU time per result. "slowdown" is
+how much slower a fixed piece of Python (`reference_work`) runs on the coordinator's thread at
+every 5th poll of the run than it ran in this process before Ray started (its median over the
+run); "at idle speed" divides the CPU per result by it, an estimate of what the coordinator's
+code costs without the load that the benchmark's own workers (and the rest of the machine) add.
 
     python bench/bench_scale.py --runs 2,2,20,2 16,16,20,2 64,64,20,2 --repeats 3
     python bench/bench_scale.py --runs 2,1024,0.001,1 16,1024,0.001,1 64,1024,2,1 \
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import itertools
 import os
 import pstats
 import shutil
@@ -107,6 +112,8 @@ class Timings:
     """seconds inside each `_apply_update`"""
     stages: list[Stage] = field(default_factory=list)
     """each `JobRunner.run` call, in order: the pool, then one per iteration, then the end"""
+    reference: list[float] = field(default_factory=list)
+    """thread CPU seconds of each `reference_work` run on the coordinator's thread meanwhile"""
 
     def wrap(self, runner: Any) -> None:
         """Time `runner`'s `_start` (a reuse or a submission) per job, with its share of the
@@ -116,6 +123,8 @@ class Timings:
         started: Callable[[Sequence[tuple[Any, str]]], None] = runner.writer.started
         store: Callable[[Sequence[TaskOutcome], set[int]], None] = runner._store
         run: Callable[..., None] = runner.run
+        heartbeat: Callable[[], None] = runner.heartbeat
+        polls = itertools.count()
         self.seconds["_start"], self.seconds["_store"] = {}, {}
 
         def timed_start(job: Any, *args: Any) -> str | None:
@@ -143,11 +152,18 @@ class Timings:
                 self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
 
         def timed_run(*args: Any, **kwargs: Any) -> None:
-            cpu, stored = time.thread_time(), len(self.latency)
+            cpu, stored, referenced = time.thread_time(), len(self.latency), sum(self.reference)
             run(*args, **kwargs)
-            self.stages.append(Stage(time.thread_time() - cpu, len(self.latency) - stored))
+            spent = time.thread_time() - cpu - (sum(self.reference) - referenced)
+            self.stages.append(Stage(spent, len(self.latency) - stored))
+
+        def referenced_heartbeat() -> None:
+            heartbeat()
+            if next(polls) % REFERENCE_EVERY == 0:
+                self.reference.append(reference_cpu(1))
 
         runner._start, runner._store, runner.run = timed_start, timed_store, timed_run
+        runner.heartbeat = referenced_heartbeat
         runner.writer.started = timed_started
 
     def wrap_update(self, coordinator: Any) -> None:
@@ -159,6 +175,28 @@ class Timings:
             self.update.append(time.perf_counter() - start)
 
         coordinator._apply_update = timed
+
+
+REFERENCE_EVERY = 5
+"""`reference_work` runs on the coordinator's thread at every 5th poll of a timed run."""
+
+
+def reference_work() -> int:
+    """A fixed piece of pure-Python work (dicts, tuples, a sort: about 0.2 ms on this machine's
+    idle core), timed on the coordinator's thread during a run and alone before Ray starts: the
+    ratio is how much the run's load slows the coordinator's own code down."""
+    rows = [{"id": i, "key": (i * 7919) % 2003, "name": f"job-{i}"} for i in range(400)]
+    return len(sorted(rows, key=lambda r: (r["key"], r["name"])))
+
+
+def reference_cpu(repeats: int) -> float:
+    """Median thread CPU seconds of `reference_work` over `repeats` runs."""
+    times = []
+    for _ in range(repeats):
+        began = time.thread_time()
+        reference_work()
+        times.append(time.thread_time() - began)
+    return statistics.median(times)
 
 
 class Barrier:
@@ -335,12 +373,13 @@ def main() -> None:
     args = parser.parse_args()
     plans: list[Plan] = args.runs
     most = max(p.workers for p in plans)
+    idle = reference_cpu(500)  # before Ray and its workers start
     backend, template = prepare(args.db, most)
     print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}")
     print_header(
         "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
         "| dispatch ms med | latency ms med [p90] | store ms med | submit ms med | CPU ms/result "
-        "| update s |"
+        "| update s | slowdown | CPU ms/result at idle speed |"
     )
     summary: dict[Plan, dict[str, list[float]]] = {}
     runs = [(r, plan) for r in range(args.repeats) for plan in plans]
@@ -349,6 +388,7 @@ def main() -> None:
         measured = one_run(args.db, n, plan)
         timings, times, jobs = measured.timings, measured.times, measured.candidates
         update = statistics.median(timings.update)
+        slowdown = statistics.median(timings.reference) / idle
         for it in times:
             ratio = it.ratio(plan.workers)
             assert ratio is not None, "a synthetic run reuses nothing"
@@ -369,6 +409,8 @@ def main() -> None:
                 ("store ms", store),
                 ("submit ms", submit),
                 ("CPU ms/result", cpu),
+                ("slowdown", slowdown),
+                ("CPU ms/result at idle speed", cpu / slowdown),
                 ("load", load),
             ):
                 figures.setdefault(key, []).append(value)
@@ -377,7 +419,8 @@ def main() -> None:
                 f"{it.index} | {load:.1f} | {it.wall:.2f} | {ratio:.4f} | {rate:.1f} | "
                 f"{dispatch:.1f} | "
                 f"{statistics.median(latency):.1f} [{quantile(latency, 0.9):.1f}] | "
-                f"{store:.2f} | {submit:.2f} | {cpu:.2f} | {update:.3f} |"
+                f"{store:.2f} | {submit:.2f} | {cpu:.2f} | {update:.3f} | {slowdown:.2f} | "
+                f"{cpu / slowdown:.2f} |"
             )
     if args.profile is not None:  # one more run of the last plan, profiled, not counted
         profile = cProfile.Profile()
