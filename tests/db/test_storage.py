@@ -119,6 +119,16 @@ def test_a_job_is_unique_by_what_it_is(url: str) -> None:
         s.flush()
 
 
+def _locked(url: str, owner: str) -> tuple[Engine, int]:
+    """A new run in the database at `url`, its lock taken by `owner`."""
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = _run(url)
+    with session_scope(engine) as s:
+        acquire_lock(s, run_id, owner)
+    return engine, run_id
+
+
 def _make_stale(engine: Engine, run_id: int) -> None:
     """The run's lock as its holder's heartbeat left it long ago."""
     with session_scope(engine) as s:
@@ -128,11 +138,7 @@ def _make_stale(engine: Engine, run_id: int) -> None:
 
 
 def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) -> None:
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = _run(url)
-    with session_scope(engine) as s:
-        acquire_lock(s, run_id, "elsewhere:1")
+    engine, run_id = _locked(url, "elsewhere:1")
     with pytest.raises(RunLockedError), session_scope(engine) as s:
         acquire_lock(s, run_id, "here:2")
     _make_stale(engine, run_id)
@@ -148,11 +154,7 @@ def test_the_lock_refuses_a_fresh_holder_and_takes_over_a_stale_one(url: str) ->
 
 
 def test_a_coordinator_whose_lock_was_taken_over_is_told_at_its_heartbeat(url: str) -> None:
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = _run(url)
-    with session_scope(engine) as s:
-        acquire_lock(s, run_id, "frozen:1")
+    engine, run_id = _locked(url, "frozen:1")
     _make_stale(engine, run_id)  # frozen past the staleness
     with session_scope(engine) as s:
         acquire_lock(s, run_id, "here:2")
@@ -174,11 +176,7 @@ def test_two_coordinators_that_find_a_lock_stale_do_not_both_take_it(
     commits meanwhile, then the first tries to take it too and is refused."""
     if not is_sqlite(url):
         pytest.skip("PostgreSQL's FOR UPDATE makes the second wait for the first")
-    engine = make_engine(url)
-    upgrade(engine)
-    run_id = _run(url)
-    with session_scope(engine) as s:
-        acquire_lock(s, run_id, f"{socket.gethostname()}:999999999")  # a process gone from here
+    engine, run_id = _locked(url, f"{socket.gethostname()}:999999999")  # a process gone from here
 
     owner_is_dead_here = repository._owner_is_dead_here
     looked: list[str] = []
