@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
@@ -147,6 +148,10 @@ def build_model(spec: TrainSpec) -> Built:
         tensorboard_log=spec.tensorboard_dir,
         **hp_mod.sb3_kwargs(hp, action_dim),
     )
+    if spec.tensorboard_dir is None:
+        # SB3's own logger would make an empty folder in the temp dir at every `learn`
+        # (`configure(None)`); one that writes nowhere records the same and makes none.
+        model.set_logger(Logger(folder=None, output_formats=[]))
     # -------------------------------------------------------------------------------------------
     checkpoint = _latest_checkpoint(spec)
     start = 0

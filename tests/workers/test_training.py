@@ -7,6 +7,7 @@ import os
 import pickle
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -274,6 +275,18 @@ def test_tensorboard_logs(tmp_path: Path) -> None:
     pytest.importorskip("tensorboard")
     train(_spec(timesteps=256, tensorboard_dir=str(tmp_path)))
     assert list(tmp_path.rglob("events.out.tfevents.*"))
+
+
+@pytest.mark.parametrize("algo", ["ppo", "td3"])
+def test_a_training_without_logs_writes_nothing_to_the_temp_dir(
+    algo: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SB3's default logger makes an empty `SB3-<time>` folder in the temp dir at every
+    `learn`: a campaign of thousands of trainings left thousands of them."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    out = train(_spec(timesteps=256, algo=algo))
+    assert out.timesteps == 256
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_spec_is_plain_data() -> None:
