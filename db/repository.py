@@ -332,21 +332,28 @@ def store_episode_arrays(connection: Connection, keys: Collection[EpisodeKey]) -
     group = (Episode.model_id, Episode.env_id, Episode.purpose)
     stored = (EpisodeArrays.model_id, EpisodeArrays.env_id, EpisodeArrays.purpose)
     query = (
-        select(
-            *group,
-            Episode.seed_index,
-            Episode.length,
-            Episode.horizon,
-            Episode.outcome,
-            Episode.env_return,
-            Episode.costs,
-        )
+        select(*(Episode.__table__.c[name] for name in _ARRAY_SOURCE))
         .where(*_among(group, keys))
         .order_by(*group, Episode.seed_index, Episode.id)
     )
     rows = connection.execute(query).all()
     connection.execute(delete(EpisodeArrays).where(*_among(stored, keys)))
     _insert_arrays(connection, rows)
+
+
+_ARRAY_SOURCE = (
+    "model_id",
+    "env_id",
+    "purpose",
+    "seed_index",
+    "length",
+    "horizon",
+    "outcome",
+    "env_return",
+    "costs",
+)
+"""The `episodes` columns an `episode_arrays` row is made from, in the order `_array_row` takes
+them (the key first)."""
 
 
 def _insert_arrays(connection: Connection, episodes: Sequence[Any]) -> list[dict[str, Any]]:
@@ -517,39 +524,41 @@ def add_support_sets(session: Session, rows: list[dict[str, Any]]) -> None:
     _bulk_insert(session, SupportSet.__table__, rows)
 
 
-def add_episodes(session: Session, rows: list[dict[str, Any]]) -> None:
-    """Store episode rows (each with its `purpose`), and rewrite the `episode_arrays` of every
-    (model, env, purpose) they add to, in the same transaction."""
-    _bulk_insert(session, Episode.__table__, rows)
-    store_episode_arrays(session.connection(), {_key(r) for r in rows})
+def storable_episode(row: Mapping[str, Any]) -> dict[str, Any]:
+    """An episode row with its values as every backend gives them back: a return of -0.0 as
+    0.0 (SQLite stores a real -0.0 as the integer 0; x + 0.0 is x for any other x) and a
+    non-finite cost as a null (JSON has no NaN or infinity). Applied once, before the row and
+    its `episode_arrays` are written, so that the two hold the same values on any backend."""
+    costs = row["costs"]
+    return {
+        **row,
+        "env_return": row["env_return"] + 0.0,
+        "costs": {c: v if v is None or math.isfinite(v) else None for c, v in costs.items()},
+    }
+
+
+def add_episodes(session: Session, rows: Sequence[Mapping[str, Any]]) -> None:
+    """Store episode rows (each with its `purpose`; `storable_episode` applied), and rewrite the
+    `episode_arrays` of every (model, env, purpose) they add to from its stored rows, in the
+    same transaction."""
+    stored = [storable_episode(r) for r in rows]
+    _bulk_insert(session, Episode.__table__, stored)
+    store_episode_arrays(session.connection(), {_key(r) for r in stored})
 
 
 def add_model_episodes(
-    session: Session, rows: list[dict[str, Any]]
+    session: Session, rows: Sequence[Mapping[str, Any]]
 ) -> dict[EpisodeKey, EpisodeTable]:
     """Store the episodes of a model made in this transaction (it has none stored before), as
-    `add_episodes` does; its `episode_arrays` are made from `rows` instead of read back (nothing
-    to merge; docs/BENCHMARKS.md has the cost it saves). Returns them as `episodes_of` reads
-    them back."""
-    _bulk_insert(session, Episode.__table__, rows)
-    # Values as they read back: SQLite stores a real -0.0 as the integer 0 (x + 0.0 is x, but
-    # 0.0 for -0.0; x + -0.0 is x), JSON a non-finite number as a null.
-    zero = 0.0 if session.get_bind().dialect.name == "sqlite" else -0.0
-    # Ordered as the query of `store_episode_arrays` orders them: ties of seed index by id, i.e.
-    # in row order (a stable sort).
+    `add_episodes` does; its `episode_arrays` are made from the stored values of `rows` instead
+    of read back (nothing to merge; docs/BENCHMARKS.md has the cost it saves). Returns them as
+    `episodes_of` reads them back."""
+    stored = [storable_episode(r) for r in rows]
+    _bulk_insert(session, Episode.__table__, stored)
+    # Ordered as `store_episode_arrays` orders its query: ties of seed index by id, i.e. in row
+    # order (a stable sort).
     episodes = sorted(
-        (
-            (
-                *_key(r),
-                r["seed_index"],
-                r["length"],
-                r["horizon"],
-                r["outcome"],
-                r["env_return"] + zero,
-                {c: v if v is None or math.isfinite(v) else None for c, v in r["costs"].items()},
-            )
-            for r in rows
-        ),
+        (tuple(_key(r)) + tuple(r[name] for name in _ARRAY_SOURCE[3:]) for r in stored),
         key=lambda e: e[:4],
     )
     arrays = _insert_arrays(session.connection(), episodes)

@@ -5,6 +5,7 @@ Run against every backend (the `url` fixture, conftest.py)."""
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from sqlalchemy import JSON, column, insert, select, table, text
 
 from db.engine import make_engine, session_scope
-from db.models import EpisodeArrays
+from db.models import Episode, EpisodeArrays
 from db.repository import add_episodes, add_model_episodes, episodes_of
 from db.schema import check_schema, head_revision, upgrade
 from db.states import EpisodePurpose
@@ -264,3 +265,22 @@ def test_a_new_models_arrays_made_from_its_rows_are_those_read_back(url: str) ->
 
 
 COLUMNS = [c for c in EpisodeArrays.__table__.columns if c.name not in ("id", "model_id")]
+
+
+@pytest.mark.parametrize("add", [add_episodes, add_model_episodes])
+def test_the_rows_and_the_arrays_hold_the_same_values_on_every_backend(url: str, add: Any) -> None:
+    """A return of -0.0 is stored as 0.0 and a non-finite cost as a null, in the `episodes` row
+    and in the arrays alike, whichever backend (PostgreSQL would keep the -0.0 SQLite cannot)."""
+    engine = make_engine(url)
+    upgrade(engine)
+    _models(url, 1)
+    odd = _episode(1, 0, env_return=-0.0, costs={"time": float("inf"), "effort": float("nan")})
+    with session_scope(engine) as session:
+        add(session, [odd])
+    with session_scope(engine) as session:
+        row = session.execute(select(Episode.env_return, Episode.costs)).one()
+        arrays = episodes_of(session, [1], ENV)
+    assert math.copysign(1.0, row.env_return) == 1.0
+    assert math.copysign(1.0, float(arrays.returns[0])) == 1.0
+    assert row.costs == {"time": None, "effort": None}
+    assert np.isnan(arrays.cost_columns(["time", "effort"])).all()
