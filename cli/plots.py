@@ -20,7 +20,14 @@ from matplotlib.ticker import MaxNLocator
 from sqlalchemy.orm import Session
 
 from orchestrator.artifacts import written
-from orchestrator.summaries import candidate_features, pool_at, run_status, updated_iterations
+from orchestrator.summaries import (
+    IterationStatus,
+    RunStatus,
+    candidate_features,
+    pool_at,
+    run_status,
+    updated_iterations,
+)
 
 REFERENCE_LABEL = "reference pool R"
 LEARNER_LABEL = "chosen learner (t = iteration)"
@@ -65,7 +72,7 @@ def stored_run_figure(session: Session, run_id: int) -> Figure:
 
 
 def run_figure(
-    status: dict[str, Any],
+    status: RunStatus,
     candidates: list[dict[str, Any]],
     *,
     reference: list[dict[str, Any]] | None = None,
@@ -103,9 +110,9 @@ def run_figure(
     return fig
 
 
-def _gamma_panel(ax: Axes, xs: np.ndarray, done: list[dict[str, Any]]) -> None:
-    ax.plot(xs, [it["gamma"] for it in done], "o-", label="selection episodes")
-    ax.plot(xs, [it["gamma_exact"] for it in done], "s--", alpha=0.6, label="sel., exact")
+def _gamma_panel(ax: Axes, xs: np.ndarray, done: list[IterationStatus]) -> None:
+    ax.plot(xs, _or_nan([it["gamma"] for it in done]), "o-", label="selection episodes")
+    ax.plot(xs, _or_nan([it["gamma_exact"] for it in done]), "s--", alpha=0.6, label="sel., exact")
     held_out = [it["report_gamma"] for it in done]
     if any(g is not None for g in held_out):
         ax.plot(xs, _or_nan(held_out), "D-", color="tab:red", label="held-out report")
@@ -118,7 +125,7 @@ def _per_iteration_panel(
     ax: Axes,
     panel: str,
     xs: np.ndarray,
-    done: list[dict[str, Any]],
+    done: list[IterationStatus],
     candidates: list[dict[str, Any]],
     reference: list[dict[str, Any]],
 ) -> None:
@@ -128,9 +135,12 @@ def _per_iteration_panel(
         value = c["return"] if panel == "return" else (c["features"] or {}).get(panel)
         if value is not None:
             per_it.setdefault(c["iteration"], []).append(value)
-    chosen = [
-        it["chosen_return"] if panel == "return" else it["learner_features"][panel] for it in done
-    ]
+    chosen = _or_nan(
+        [
+            it["chosen_return"] if panel == "return" else (it["learner_features"] or {}).get(panel)
+            for it in done
+        ]
+    )
     lo = [min(per_it.get(x, [np.nan])) for x in xs]
     hi = [max(per_it.get(x, [np.nan])) for x in xs]
     ax.fill_between(xs, lo, hi, alpha=0.25, label="candidates")
@@ -146,11 +156,11 @@ def _per_iteration_panel(
 
 
 def _extra_env_panel(
-    ax: Axes, env_id: str, xs: np.ndarray, done: list[dict[str, Any]], pool: list[dict[str, Any]]
+    ax: Axes, env_id: str, xs: np.ndarray, done: list[IterationStatus], pool: list[dict[str, Any]]
 ) -> None:
     """The chosen learner's return on extra env `env_id` (its selection episodes there), R's
     members as dotted lines (their report episodes where stored, named in the legend)."""
-    chosen = _or_nan([it["extra_envs"][env_id]["return_mean"] for it in done])
+    chosen = _or_nan([(it.get("extra_envs") or {})[env_id]["return_mean"] for it in done])
     ax.plot(xs, chosen, "o-", label="chosen learner")
     figures = [m["extra_envs"][env_id] for m in pool if m["extra_envs"]]
     figures = [f for f in figures if f["return_mean"] is not None]

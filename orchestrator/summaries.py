@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, NotRequired, TypedDict
 
 from sqlalchemy.orm import Session
 
@@ -11,11 +12,79 @@ from db.models import Demonstrator, Iteration, Model, Run
 from db.states import EpisodePurpose, IterationState, JobKind, ModelOrigin
 
 
-def run_status(session: Session, run_id: int) -> dict[str, Any]:
+class IterationStatus(TypedDict):
+    """One iteration of `status RUN_ID --json` (`iteration_status`): the stored row's figures
+    under their public names, None where the iteration has not written them yet. Fields as in
+    docs/SQL.md's `iterations` table; `chosen_model` and `best_model` are model ids."""
+
+    index: int
+    state: IterationState
+    weights: dict[str, float]
+    alphas: dict[str, float]
+    eta: float
+    support_counts: dict[str, int] | None
+    gamma: float | None
+    gamma_exact: float | None
+    gamma_strict: float | None
+    gamma_per_feature: dict[str, float] | None
+    mixture_gamma: float | None
+    confident_gamma: float | None
+    selection_episodes: dict[str, int] | None
+    chosen_episodes: int | None
+    subdominance: float | None
+    chosen_subdominance: float | None
+    report_episodes: int | None
+    report_gamma: float | None
+    report_gamma_exact: float | None
+    report_gamma_strict: float | None
+    report_gamma_per_feature: dict[str, float] | None
+    report_return_mean: float | None
+    learner_features: dict[str, float] | None
+    chosen_model: int | None
+    chosen_candidate: int | None
+    chosen_return: float | None
+    return_mean: float | None
+    return_iqm: float | None
+    weights_next: dict[str, float] | None
+    alphas_next: dict[str, float] | None
+    best_model: int | None
+    extra_envs: NotRequired[dict[str, dict[str, Any]] | None]
+    """per extra evaluation env, the chosen learner's figures there (`extra_env_figures`); only
+    in a run that has extra evaluation envs"""
+
+
+class RunStatus(TypedDict):
+    """The `status RUN_ID --json` object (`run_status`)."""
+
+    id: int
+    name: str | None
+    state: str
+    message: str | None
+    env_id: str
+    features: list[str]
+    scales: dict[str, float] | None
+    seed: int
+    best_model: int | None
+    jobs: dict[str, int]
+    reused_jobs: int
+    env_steps: int
+    versions: dict[str, Any] | None
+    created_at: str
+    updated_at: str
+    iterations: list[IterationStatus]
+    result: dict[str, Any] | None
+    result_kind: str | None
+    final_choice: dict[str, Any] | None
+    pool: list[dict[str, Any]]
+    extra_eval_envs: NotRequired[list[str]]
+    """the run's extra evaluation envs; only in a run that has some"""
+
+
+def run_status(session: Session, run_id: int) -> RunStatus:
     """The `status RUN_ID --json` object: the run's state and one entry per iteration."""
     run = repo.get_run(session, run_id)
     iterations = [iteration_status(it) for it in run.iterations]
-    status = {
+    status: RunStatus = {
         "id": run.id,
         "name": run.name,
         "state": run.state,
@@ -43,7 +112,7 @@ def run_status(session: Session, run_id: int) -> dict[str, Any]:
     return status
 
 
-def _add_extra_envs(session: Session, status: dict[str, Any], env_ids: list[str]) -> None:
+def _add_extra_envs(session: Session, status: RunStatus, env_ids: list[str]) -> None:
     """Add to a `run_status` object the figures of the models it reports on each extra
     evaluation env: `extra_eval_envs` (the env ids), and `extra_envs` (`{env_id: figures}`, see
     `extra_env_figures`) in each iteration (its chosen learner, on its selection episodes; None
@@ -97,7 +166,7 @@ _NO_EPISODES: dict[str, Any] = {
 }
 
 
-def iteration_status(it: Iteration) -> dict[str, Any]:
+def iteration_status(it: Iteration) -> IterationStatus:
     """One iteration of `status RUN_ID --json`: selection figures, and the held-out report."""
     return {
         "index": it.index,
@@ -324,12 +393,12 @@ def _report_means(
     }
 
 
-def updated_iterations(status: dict[str, Any]) -> list[dict[str, Any]]:
+def updated_iterations(status: RunStatus) -> list[IterationStatus]:
     """The iterations of a `run_status` object whose update is written, in order."""
     return [it for it in status["iterations"] if it["state"] == IterationState.UPDATED]
 
 
-def run_summary(status: dict[str, Any]) -> dict[str, Any]:
+def run_summary(status: RunStatus) -> dict[str, Any]:
     """One run (a `run_status` object) in a row: its state, how many iterations are updated, the
     best model with its iteration, gamma and return (the best learner need not be the last),
     the last iteration's gamma and return (all on selection episodes), and the result's
@@ -354,7 +423,7 @@ def run_summary(status: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def report_text(index: int, report: dict[str, Any]) -> str:
+def report_text(index: int, report: Mapping[str, Any]) -> str:
     """One line for people: iteration `index`'s held-out report beside its selection gamma."""
     return (
         f"held-out report of iteration {index} ({report['report_episodes']} episodes): "
