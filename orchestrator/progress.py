@@ -45,27 +45,31 @@ class IterationSummary:
 
 def summary_of(it: Iteration, *, iterations: int) -> IterationSummary:
     """The summary of iteration `it`, whose update is written (in the caller's session, or
-    committed); `iterations` is the run's T."""
-    if it.state != IterationState.UPDATED:
+    committed); `iterations` is the run's T. Read from the row as `status --json` reads it
+    (`summaries.iteration_status`), so the two cannot differ."""
+    from orchestrator.summaries import iteration_status
+
+    status = iteration_status(it)
+    if status["state"] != IterationState.UPDATED:
         raise ValueError(f"iteration {it.index} of run {it.run_id} has no update yet")
     return IterationSummary(
         run_id=it.run_id,
-        index=it.index,
+        index=status["index"],
         iterations=iterations,
-        weights=dict(it.weights),
-        alphas=dict(it.alphas),
-        support_counts=dict(it.support_counts or {}),
-        subdominance=_stored(it.subdominance),
-        gamma=_stored(it.gamma),
-        gamma_per_feature=dict(it.gamma_per_feature or {}),
-        chosen_return=_stored(it.chosen_return),
-        return_mean=_stored(it.return_mean),
-        return_iqm=_stored(it.return_iqm),
-        weights_next=dict(it.weights_next or {}),
-        report_episodes=it.report_episodes,
-        report_gamma=it.report_gamma,
-        report_gamma_per_feature=it.report_gamma_per_feature,
-        report_return_mean=it.report_return_mean,
+        weights=dict(status["weights"]),
+        alphas=dict(status["alphas"]),
+        support_counts=dict(status["support_counts"] or {}),
+        subdominance=_stored(status["subdominance"]),
+        gamma=_stored(status["gamma"]),
+        gamma_per_feature=dict(status["gamma_per_feature"] or {}),
+        chosen_return=_stored(status["chosen_return"]),
+        return_mean=_stored(status["return_mean"]),
+        return_iqm=_stored(status["return_iqm"]),
+        weights_next=dict(status["weights_next"] or {}),
+        report_episodes=status["report_episodes"],
+        report_gamma=status["report_gamma"],
+        report_gamma_per_feature=status["report_gamma_per_feature"],
+        report_return_mean=status["report_return_mean"],
     )
 
 
