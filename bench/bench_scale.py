@@ -26,6 +26,11 @@ code costs without the load that the benchmark's own workers (and the rest of th
         64,1024,0.001,1 --repeats 3 --profile /tmp/saturated.prof  # 1 ms: the coordinator's rate
     python bench/bench_scale.py --runs ... --db postgresql://user@host:port/postgres
 
+`--coordinator-core C` gives the coordinator core C of its own, as a cluster's head node would
+(Ray's daemons and the task processes, started from here, get every other core; move any other
+load off core C with `taskset` while it runs): its CPU per result then shows what its code costs,
+not what sharing a core with W task processes adds. Linux only.
+
 `--profile` runs the last plan once more under cProfile (not counted) and prints its top entries.
 `--db` names a PostgreSQL server (a database `bench_scale_<pid>_<n>` is created for each run and
 dropped after); without it each run gets a fresh SQLite file in a temporary folder.
@@ -43,7 +48,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -344,6 +349,14 @@ class Plan:
         return cls(int(w), int(s), float(t), int(i))
 
 
+def pin_process(cores: set[int]) -> None:
+    """Every thread of this process onto `cores` (`sched_setaffinity(0, ...)` moves only the
+    calling thread; Ray's driver runs threads of its own)."""
+    for task in os.listdir("/proc/self/task"):
+        with suppress(ProcessLookupError):  # a thread that has ended since
+            os.sched_setaffinity(int(task), cores)
+
+
 def prepare(db: str | None, workers: int) -> tuple[str, Path]:
     """The template artifact, a local Ray of `workers` logical CPUs with its task processes
     started, and one untimed run through every code path; returns the database's backend and
@@ -370,12 +383,26 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--db", default=None, help="a PostgreSQL server URL; default SQLite")
     parser.add_argument("--profile", type=Path, default=None, help="cProfile the last run here")
+    parser.add_argument(
+        "--coordinator-core", type=int, default=None, help="a core of its own for the coordinator"
+    )
     args = parser.parse_args()
     plans: list[Plan] = args.runs
     most = max(p.workers for p in plans)
+    core: int | None = args.coordinator_core
+    others = os.sched_getaffinity(0) - {core} if core is not None else set()
+    if core is not None:
+        if core not in os.sched_getaffinity(0) or not others:
+            parser.error(f"--coordinator-core {core}: not one of several cores this process has")
+        pin_process({core})
     idle = reference_cpu(500)  # before Ray and its workers start
+    if core is not None:
+        pin_process(others)  # what starts Ray and its task processes: they inherit it
     backend, template = prepare(args.db, most)
-    print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}")
+    if core is not None:
+        pin_process({core})
+    placed = "" if core is None else f"; coordinator on core {core}, Ray on {sorted(others)}"
+    print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}{placed}")
     print_header(
         "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
         "| dispatch ms med | latency ms med [p90] | store ms med | submit ms med | CPU ms/result "
