@@ -1,6 +1,7 @@
 """The second campaign's numbers (issue 26), from its database (`results/campaign.py`).
 
     python results/second_campaign.py --db /work/second/results.db  # docs/data, docs/img
+    python results/second_campaign.py --db results/second.db --tables  # and RESULTS.md's rows
 
 Reads only, like `figures.py`, whose readers it uses: every figure on the held-out report
 episodes (100 per result), through the product's own feature code. Per arm and run seed, the
@@ -327,13 +328,62 @@ def plot_paired(numbers: dict[str, Any], path: Path) -> Path:
     return path
 
 
+ENV_NAMES = {WALKER: WALKER, HARDCORE: "Hardcore, zero-shot"}
+"""How docs/RESULTS.md's tables name the envs."""
+
+
+def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
+    """docs/RESULTS.md's rows of `numbers` (`second_campaign_numbers`, or its JSON read back):
+    `paired`, MinSub against each arm on each env (mean difference [bootstrap], per seed,
+    Wilcoxon p, sign p, Holm, seeds needed: `-` where it cannot be estimated), and `arms`, per
+    arm its IQMs, mean fall rate and mean budget per seed. tests/test_results.py checks that
+    the docs hold them."""
+    paired_rows = []
+    for env, comparisons in numbers["against_minsub"]["comparisons"].items():
+        for arm, c in comparisons.items():
+            low, high = c["ci95"]
+            per_seed = " ".join(f"{x:+.0f}" for x in c["differences"])
+            needed = "-" if c["seeds_needed"] is None else c["seeds_needed"]
+            paired_rows.append(
+                f"| {ENV_NAMES[env]} | {arm} | {c['n']} | {c['mean']:+.1f} [{low:+.1f}, "
+                f"{high:+.1f}] | {per_seed} | {c['wilcoxon_p']:.3f} | {c['sign_p']:.3f} | "
+                f"{c['wilcoxon_p_holm']:.2f} | {needed} |"
+            )
+    arm_rows = []
+    for arm, figures in sorted(numbers["arms"].items()):
+        budgets = list(figures["budget_per_seed"].values())
+
+        def mean(key: str, budgets: list[dict[str, float]] = budgets) -> float:
+            return sum(b[key] for b in budgets) / len(budgets)
+
+        seeds = list(figures["per_seed"].values())
+        falls = sum(s["fall_rate"] for s in seeds) / len(seeds)
+        walker, hardcore = figures["return_iqm"], figures["hardcore_return_iqm"]
+        arm_rows.append(
+            f"| {arm} | {len(seeds)} | {walker['iqm']:.1f} [{walker['ci95'][0]:.1f}, "
+            f"{walker['ci95'][1]:.1f}] | {hardcore['iqm']:.1f} [{hardcore['ci95'][0]:.1f}, "
+            f"{hardcore['ci95'][1]:.1f}] | {falls:.3f} | "
+            f"{mean('pool_training_steps') / 1e6:.2f} M + "
+            f"{mean('learner_training_steps') / 1e6:.2f} M | "
+            f"{mean('selection_episode_steps') / 1e6:.2f} M + "
+            f"{mean('report_episode_steps') / 1e6:.2f} M | {mean('worker_hours'):.2f} |"
+        )
+    return {"paired": paired_rows, "arms": arm_rows}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--db", type=Path, required=True)
     parser.add_argument("--data", type=Path, default=Path("docs/data/second_campaign.json"))
     parser.add_argument("--figure", type=Path, default=Path("docs/img/second_campaign_paired.png"))
+    parser.add_argument(
+        "--tables", action="store_true", help="also print docs/RESULTS.md's rows of the numbers"
+    )
     args = parser.parse_args()
     numbers = second_campaign_numbers(read_only(args.db))
+    if args.tables:
+        for name, rows in markdown_rows(numbers).items():
+            print(f"{name}:", *rows, sep="\n")
     args.data.write_text(json.dumps(numbers, indent=1, default=str) + "\n")
     figure = plot_paired(numbers, args.figure)
     print(f"{args.data}: {len(numbers['arms'])} arms; missing: {len(numbers['missing'])} steps")

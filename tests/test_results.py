@@ -165,3 +165,21 @@ def test_the_docs_quote_the_second_campaigns_paired_figures(second: dict) -> Non
     assert ppo["seeds_needed"] == 23 and "about 23 seeds" in readme
     for arm in ("ppo-last", "iteration-0"):  # higher on every seed: the smallest p of 5 seeds
         assert min(walker[arm]["differences"]) > 0 and walker[arm]["wilcoxon_p"] == 0.0625
+
+
+def test_the_docs_hold_every_row_of_the_second_campaigns_tables(second: dict) -> None:
+    """Every paired comparison (both envs, every arm done so far) and every arm's IQM and budget
+    row, as `second_campaign.markdown_rows` renders the committed numbers, is in RESULTS.md; and
+    the README quotes the final-weights control as the numbers have it."""
+    from results import second_campaign
+
+    results = (REPO / "docs" / "RESULTS.md").read_text()
+    rows = second_campaign.markdown_rows(second)
+    walker = second["against_minsub"]["comparisons"]["BipedalWalker-v3"]
+    assert len(rows["paired"]) == 2 * len(walker)
+    for row in [*rows["paired"], *rows["arms"]]:
+        assert row in results, row
+    final = second["arms"]["final-weights"]["per_seed"]
+    readme = " ".join((REPO / "README.md").read_text().split())
+    quoted = f"{final['0']['return']:.1f} and {final['1']['return']:.1f} against 291.0 and 259.4"
+    assert quoted in readme and f"(return {final['2']['return']:.1f})" in readme
