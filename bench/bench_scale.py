@@ -375,7 +375,7 @@ def print_header(header: str) -> None:
     print("|--:" * (header.count("|") - 1) + "|")
 
 
-def main() -> None:
+def arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--runs", type=Plan.parse, nargs="+", required=True, help="W,S,T,I (see above)"
@@ -387,21 +387,82 @@ def main() -> None:
         "--coordinator-core", type=int, default=None, help="a core of its own for the coordinator"
     )
     args = parser.parse_args()
-    plans: list[Plan] = args.runs
-    most = max(p.workers for p in plans)
-    core: int | None = args.coordinator_core
+    core = args.coordinator_core
+    if core is not None and (
+        core not in os.sched_getaffinity(0) or len(os.sched_getaffinity(0)) < 2
+    ):
+        parser.error(f"--coordinator-core {core}: not one of several cores this process has")
+    return args
+
+
+def start(db: str | None, workers: int, core: int | None) -> tuple[float, str, Path, str]:
+    """The idle speed of `reference_work`, then `prepare`: with `core`, the first on that core,
+    Ray started from the other cores (its processes inherit them), and this process back on
+    `core`. Returns the idle CPU, the backend, the template's folder and how it is placed."""
     others = os.sched_getaffinity(0) - {core} if core is not None else set()
     if core is not None:
-        if core not in os.sched_getaffinity(0) or not others:
-            parser.error(f"--coordinator-core {core}: not one of several cores this process has")
         pin_process({core})
     idle = reference_cpu(500)  # before Ray and its workers start
     if core is not None:
-        pin_process(others)  # what starts Ray and its task processes: they inherit it
-    backend, template = prepare(args.db, most)
-    if core is not None:
-        pin_process({core})
-    placed = "" if core is None else f"; coordinator on core {core}, Ray on {sorted(others)}"
+        pin_process(others)
+    backend, template = prepare(db, workers)
+    if core is None:
+        return idle, backend, template, ""
+    pin_process({core})
+    return idle, backend, template, f"; coordinator on core {core}, Ray on {sorted(others)}"
+
+
+def report_run(
+    plan: Plan,
+    repeat: int,
+    load: float,
+    measured: Measured,
+    idle: float,
+    summary: dict[str, list[float]],
+) -> None:
+    """Print one run's rows (one per iteration) and add its figures to `summary`."""
+    timings, times, jobs = measured.timings, measured.times, measured.candidates
+    update = statistics.median(timings.update)
+    slowdown = statistics.median(timings.reference) / idle
+    for it in times:
+        ratio = it.ratio(plan.workers)
+        assert ratio is not None, "a synthetic run reuses nothing"
+        ids = jobs[it.index]
+        latency = [1000 * timings.latency[j] for j in ids]
+        dispatch = statistics.median(1000 * timings.dispatch[j] for j in ids)
+        store = statistics.median(1000 * timings.seconds["_store"][j] for j in ids)
+        submit = statistics.median(1000 * timings.seconds["_start"][j] for j in ids)
+        stage = timings.stages[1 + it.index]  # after the pool's
+        cpu = 1000 * stage.cpu / stage.results
+        rate = len(ids) / it.wall
+        for key, value in (
+            ("ratio", ratio),
+            ("results/s", rate),
+            ("latency ms", statistics.median(latency)),
+            ("dispatch ms", dispatch),
+            ("store ms", store),
+            ("submit ms", submit),
+            ("CPU ms/result", cpu),
+            ("slowdown", slowdown),
+            ("CPU ms/result at idle speed", cpu / slowdown),
+            ("load", load),
+        ):
+            summary.setdefault(key, []).append(value)
+        print(
+            f"| {plan.workers} | {plan.candidates} | {plan.task_seconds:g} | {repeat} | "
+            f"{it.index} | {load:.1f} | {it.wall:.2f} | {ratio:.4f} | {rate:.1f} | "
+            f"{dispatch:.1f} | "
+            f"{statistics.median(latency):.1f} [{quantile(latency, 0.9):.1f}] | "
+            f"{store:.2f} | {submit:.2f} | {cpu:.2f} | {update:.3f} | {slowdown:.2f} | "
+            f"{cpu / slowdown:.2f} |"
+        )
+
+
+def main() -> None:
+    args = arguments()
+    plans: list[Plan] = args.runs
+    most = max(p.workers for p in plans)
+    idle, backend, template, placed = start(args.db, most, args.coordinator_core)
     print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}{placed}")
     print_header(
         "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
@@ -413,42 +474,7 @@ def main() -> None:
     for n, (repeat, plan) in enumerate(runs, start=1):
         load = os.getloadavg()[0]
         measured = one_run(args.db, n, plan)
-        timings, times, jobs = measured.timings, measured.times, measured.candidates
-        update = statistics.median(timings.update)
-        slowdown = statistics.median(timings.reference) / idle
-        for it in times:
-            ratio = it.ratio(plan.workers)
-            assert ratio is not None, "a synthetic run reuses nothing"
-            ids = jobs[it.index]
-            latency = [1000 * timings.latency[j] for j in ids]
-            dispatch = statistics.median(1000 * timings.dispatch[j] for j in ids)
-            store = statistics.median(1000 * timings.seconds["_store"][j] for j in ids)
-            submit = statistics.median(1000 * timings.seconds["_start"][j] for j in ids)
-            stage = timings.stages[1 + it.index]  # after the pool's
-            cpu = 1000 * stage.cpu / stage.results
-            rate = len(ids) / it.wall
-            figures = summary.setdefault(plan, {})
-            for key, value in (
-                ("ratio", ratio),
-                ("results/s", rate),
-                ("latency ms", statistics.median(latency)),
-                ("dispatch ms", dispatch),
-                ("store ms", store),
-                ("submit ms", submit),
-                ("CPU ms/result", cpu),
-                ("slowdown", slowdown),
-                ("CPU ms/result at idle speed", cpu / slowdown),
-                ("load", load),
-            ):
-                figures.setdefault(key, []).append(value)
-            print(
-                f"| {plan.workers} | {plan.candidates} | {plan.task_seconds:g} | {repeat} | "
-                f"{it.index} | {load:.1f} | {it.wall:.2f} | {ratio:.4f} | {rate:.1f} | "
-                f"{dispatch:.1f} | "
-                f"{statistics.median(latency):.1f} [{quantile(latency, 0.9):.1f}] | "
-                f"{store:.2f} | {submit:.2f} | {cpu:.2f} | {update:.3f} | {slowdown:.2f} | "
-                f"{cpu / slowdown:.2f} |"
-            )
+        report_run(plan, repeat, load, measured, idle, summary.setdefault(plan, {}))
     if args.profile is not None:  # one more run of the last plan, profiled, not counted
         profile = cProfile.Profile()
         one_run(args.db, len(runs) + 1, plans[-1], profile)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from datetime import date, datetime
 from decimal import Decimal
 from enum import StrEnum
@@ -26,7 +26,7 @@ from cli.console import console, fmt, table_box
 if TYPE_CHECKING:
     from rich.table import Table
 
-Rows = Sequence[dict[str, Any]]
+Rows = Sequence[Mapping[str, Any]]
 
 COLUMN_GAP = "  "
 """Between the columns of the plain-text table."""

@@ -160,7 +160,9 @@ def _extra_env_panel(
 ) -> None:
     """The chosen learner's return on extra env `env_id` (its selection episodes there), R's
     members as dotted lines (their report episodes where stored, named in the legend)."""
-    chosen = _or_nan([(it.get("extra_envs") or {})[env_id]["return_mean"] for it in done])
+    chosen = _or_nan(
+        [(it.get("extra_envs") or {}).get(env_id, {}).get("return_mean") for it in done]
+    )
     ax.plot(xs, chosen, "o-", label="chosen learner")
     figures = [m["extra_envs"][env_id] for m in pool if m["extra_envs"]]
     figures = [f for f in figures if f["return_mean"] is not None]

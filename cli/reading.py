@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from cli.common import DbOption, fail, user_errors, write_errors
 from cli.console import console, fmt
 from cli.output import FormatOption, OutputFormat, json_text, print_rows, print_table
+
+if TYPE_CHECKING:  # the summaries load SQLAlchemy's models: only when a command reads a run
+    from orchestrator.summaries import RunStatus
 
 # SQLAlchemy and the models are imported by each command, not here: `cli.app` imports this
 # module for every command, `config show` and `--help` included.
@@ -36,22 +39,24 @@ def status(
     with user_errors():
         engine = open_existing(db)
         with session_scope(engine) as session:
-            data: Any = (
-                run_status(session, run_id) if run_id is not None else runs_overview(session)
-            )
-    if output == OutputFormat.JSON:
-        typer.echo(json_text(data))
-        return
+            if run_id is None:
+                overview = runs_overview(session)
+            else:
+                status = run_status(session, run_id)
     if run_id is None:
-        print_rows(data, output, title="runs")
-        return
-    if output == OutputFormat.CSV:
-        print_rows(data["iterations"], output)
-        return
-    _print_run(data)
+        if output == OutputFormat.JSON:
+            typer.echo(json_text(overview))
+        else:
+            print_rows(overview, output, title="runs")
+    elif output == OutputFormat.JSON:
+        typer.echo(json_text(status))
+    elif output == OutputFormat.CSV:
+        print_rows(status["iterations"], output)
+    else:
+        _print_run(status)
 
 
-def _print_run(data: dict[str, Any]) -> None:
+def _print_run(data: RunStatus) -> None:
     """One run's `status` as a header, its job counts and its iteration table."""
     from orchestrator.summaries import result_text
 
@@ -82,7 +87,7 @@ def _print_run(data: dict[str, Any]) -> None:
         console.print(result_text(data["result"]))
 
 
-def _iteration_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _iteration_rows(data: RunStatus) -> list[dict[str, Any]]:
     rows = []
     sequential = any(it["confident_gamma"] is not None for it in data["iterations"])
     for it in data["iterations"]:
@@ -112,7 +117,7 @@ def _episodes_used(per_slot: dict[str, int] | None) -> str:
     return "/".join(str(per_slot[slot]) for slot in sorted(per_slot, key=int))
 
 
-def _extra_env_rows(data: dict[str, Any], env_id: str) -> list[dict[str, Any]]:
+def _extra_env_rows(data: RunStatus, env_id: str) -> list[dict[str, Any]]:
     """`status RUN`'s table of one extra env: each iteration's chosen learner, R's members and
     the result, with the episodes their figures are over (sel.: selection; held-out: report)."""
     models = [

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, NotRequired, TypedDict
+from typing import Any, TypedDict
 
 from sqlalchemy.orm import Session
 
@@ -12,7 +12,7 @@ from db.models import Demonstrator, Iteration, Model, Run
 from db.states import EpisodePurpose, IterationState, JobKind, ModelOrigin
 
 
-class IterationStatus(TypedDict):
+class _IterationColumns(TypedDict):
     """One iteration of `status RUN_ID --json` (`iteration_status`): the stored row's figures
     under their public names, None where the iteration has not written them yet. Fields as in
     docs/SQL.md's `iterations` table; `chosen_model` and `best_model` are model ids."""
@@ -48,12 +48,17 @@ class IterationStatus(TypedDict):
     weights_next: dict[str, float] | None
     alphas_next: dict[str, float] | None
     best_model: int | None
-    extra_envs: NotRequired[dict[str, dict[str, Any]] | None]
-    """per extra evaluation env, the chosen learner's figures there (`extra_env_figures`); only
-    in a run that has extra evaluation envs"""
 
 
-class RunStatus(TypedDict):
+class IterationStatus(_IterationColumns, total=False):
+    """`_IterationColumns`, and in a run that has extra evaluation envs `extra_envs`. (Optional
+    keys by inheritance: `NotRequired` under postponed annotations is not seen at run time.)"""
+
+    extra_envs: dict[str, dict[str, Any]] | None
+    """per extra evaluation env, the chosen learner's figures there (`extra_env_figures`)"""
+
+
+class _RunColumns(TypedDict):
     """The `status RUN_ID --json` object (`run_status`)."""
 
     id: int
@@ -76,8 +81,13 @@ class RunStatus(TypedDict):
     result_kind: str | None
     final_choice: dict[str, Any] | None
     pool: list[dict[str, Any]]
-    extra_eval_envs: NotRequired[list[str]]
-    """the run's extra evaluation envs; only in a run that has some"""
+
+
+class RunStatus(_RunColumns, total=False):
+    """`_RunColumns`, and in a run that has extra evaluation envs `extra_eval_envs`."""
+
+    extra_eval_envs: list[str]
+    """the run's extra evaluation envs"""
 
 
 def run_status(session: Session, run_id: int) -> RunStatus:

@@ -335,8 +335,9 @@ ENV_NAMES = {WALKER: WALKER, HARDCORE: "Hardcore, zero-shot"}
 def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
     """docs/RESULTS.md's rows of `numbers` (`second_campaign_numbers`, or its JSON read back):
     `paired`, MinSub against each arm on each env (mean difference [bootstrap], per seed,
-    Wilcoxon p, sign p, Holm, seeds needed: `-` where it cannot be estimated), and `arms`, per
-    arm its IQMs, mean fall rate and mean budget per seed. tests/test_results.py checks that
+    Wilcoxon p, sign p, Holm, seeds needed: `-` where it cannot be estimated), `arms`, per
+    arm its IQMs, mean fall rate and mean budget per seed, and `per_seed`, per run seed the
+    result of each of `PER_SEED_ARMS` (`-` where not done). tests/test_results.py checks that
     the docs hold them."""
     paired_rows = []
     for env, comparisons in numbers["against_minsub"]["comparisons"].items():
@@ -368,7 +369,22 @@ def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
             f"{mean('selection_episode_steps') / 1e6:.2f} M + "
             f"{mean('report_episode_steps') / 1e6:.2f} M | {mean('worker_hours'):.2f} |"
         )
-    return {"paired": paired_rows, "arms": arm_rows}
+    per_seed_rows = []
+    for seed in sorted(numbers["arms"]["minsub"]["per_seed"], key=int):
+        cells = []
+        for arm in PER_SEED_ARMS:
+            x = numbers["arms"].get(arm, {}).get("per_seed", {}).get(seed)
+            cells.append(
+                "-"
+                if x is None
+                else f"{x['return']:.1f}, falls {x['fall_rate']:.2f}, gamma {x['gamma']:.2f}"
+            )
+        per_seed_rows.append(f"| {seed} | {' | '.join(cells)} |")
+    return {"paired": paired_rows, "arms": arm_rows, "per_seed": per_seed_rows}
+
+
+PER_SEED_ARMS = ("minsub", "ppo", "ppo-last", "iteration-0", "final-weights")
+"""The columns of docs/RESULTS.md's per-seed table (return, fall rate, held-out gamma)."""
 
 
 def main() -> None:

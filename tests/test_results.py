@@ -177,9 +177,20 @@ def test_the_docs_hold_every_row_of_the_second_campaigns_tables(second: dict) ->
     rows = second_campaign.markdown_rows(second)
     walker = second["against_minsub"]["comparisons"]["BipedalWalker-v3"]
     assert len(rows["paired"]) == 2 * len(walker)
-    for row in [*rows["paired"], *rows["arms"]]:
+    for row in [*rows["paired"], *rows["arms"], *rows["per_seed"]]:
         assert row in results, row
+    section = results.split("### First figures", 1)[1].split("\n## ", 1)[0]
+    quoted_pairs = [
+        line
+        for line in section.splitlines()
+        if line.startswith(("| BipedalWalker-v3 | ", "| Hardcore, zero-shot | "))
+    ]
+    assert quoted_pairs == rows["paired"]  # no row left over from an earlier state
     final = second["arms"]["final-weights"]["per_seed"]
+    minsub = second["arms"]["minsub"]["per_seed"]
     readme = " ".join((REPO / "README.md").read_text().split())
-    quoted = f"{final['0']['return']:.1f} and {final['1']['return']:.1f} against 291.0 and 259.4"
+    quoted = (
+        f"{final['0']['return']:.1f} and {final['1']['return']:.1f} against "
+        f"{minsub['0']['return']:.1f} and {minsub['1']['return']:.1f}"
+    )
     assert quoted in readme and f"(return {final['2']['return']:.1f})" in readme

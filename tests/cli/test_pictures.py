@@ -37,7 +37,14 @@ from db.engine import make_engine, session_scope
 from db.schema import upgrade
 from db.states import RunState
 from orchestrator.coordinator import Coordinator, create_run
-from orchestrator.summaries import candidate_features, pareto_points, pool_at, run_status
+from orchestrator.summaries import (
+    IterationStatus,
+    RunStatus,
+    candidate_features,
+    pareto_points,
+    pool_at,
+    run_status,
+)
 from tests.extra_env import WIDE_CURSOR, register_wide_cursor
 from tests.orchestrator.scripted import Costs, ScriptedDispatcher
 from tests.support import tiny_config
@@ -387,3 +394,15 @@ def test_a_run_without_extra_envs_shows_none(plain_run: str) -> None:
         "return",
         "gamma",
     ]
+
+
+def test_the_status_object_has_the_keys_its_types_name(wide_run: str) -> None:
+    """`summaries.RunStatus` and `IterationStatus` (what mypy checks the readers against) name
+    exactly the keys `run_status` gives, the extra envs' included in a run that has them."""
+    with session_scope(make_engine(f"sqlite:///{wide_run}")) as session:
+        status = run_status(session, 1)
+    every = RunStatus.__required_keys__ | RunStatus.__optional_keys__
+    assert RunStatus.__required_keys__ <= set(status) <= every and "extra_eval_envs" in status
+    for it in status["iterations"]:
+        keys = IterationStatus.__required_keys__ | IterationStatus.__optional_keys__
+        assert set(it) == keys
