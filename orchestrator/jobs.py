@@ -318,6 +318,8 @@ class JobRunner:
                 raise
             if submitted:
                 self.writer.started(submitted)
+                for kind in dict.fromkeys(job.kind for job, _ in submitted):
+                    failpoint(f"{kind}_job_started")  # none of them can have finished
 
     def _take(self, count: int) -> list[TrackedJob]:
         """Up to `count` queued jobs, first those of the stage, then the background ones."""

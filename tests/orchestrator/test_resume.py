@@ -69,11 +69,12 @@ def test_ctrl_c_leaves_running_jobs_pending_and_says_how_to_resume(
 ) -> None:
     url = f"sqlite:///{tmp_path / 'minsub.db'}"
     common = ["--address", ray_cluster, "--db", url, "--storage", str(tmp_path / "runs")]
-    # SIGINT (what Ctrl-C sends) right after the first candidate is stored, while the second one
-    # is still training: the same moment on every machine, however fast.
+    # SIGINT (what Ctrl-C sends) right after the first candidates are marked running: the same
+    # moment on every machine, however fast, with none of them finished (at the first candidate
+    # stored, the other could have been stored in the same wait: a commit per wait).
     interrupted = minsub(
         ["launch", "--config", str(config_file), *common],
-        env={"MINSUB_FAILPOINT": "candidate_job_stored:1:INT"},
+        env={"MINSUB_FAILPOINT": "candidate_job_started:1:INT"},
     )
     assert interrupted.returncode == 130, interrupted.stdout + interrupted.stderr
     assert "minsub-orch resume 1" in interrupted.stderr
