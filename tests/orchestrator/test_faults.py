@@ -175,9 +175,11 @@ def test_each_failed_write_stops_the_run_cleanly_and_resume_ends_it(
     run costs seconds); the last resume ends as an uninterrupted run."""
     url, storage = f"sqlite:///{tmp_path / 'minsub.db'}", tmp_path / "runs"
     common = args(url, ray_cluster, storage)
-    # The first candidate is stored; the next artifact written (the other one's) is refused.
+    # The first candidate is stored; the next artifact written (the other one's) is refused. One
+    # worker: with two, both candidates could be stored in one wait's commit, and the refused
+    # artifact would be the next iteration's.
     line, jobs = stopped_by_a_failed_write(
-        ["launch", "--config", str(config_file), *common],
+        ["launch", "--config", str(config_file), *common, "--workers", "1"],
         "candidate_job_stored:1:ENOSPC",
         url=url,
         storage=storage,
