@@ -498,7 +498,7 @@ def _attempt_columns(outcome: TaskOutcome) -> dict[str, Any]:
 
 
 def _note_task(row: Job, outcome: TaskOutcome) -> None:
-    """The outcome's attempt columns on its job's row (`attempt_columns`); a failed attempt
+    """The outcome's attempt columns on its job's row (`_attempt_columns`); a failed attempt
     leaves those of the result as they were."""
     for name, value in _attempt_columns(outcome).items():
         if outcome.result is not None or name not in lifecycle.RESULT_COLUMNS:

@@ -353,10 +353,7 @@ def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
     arm_rows = []
     for arm, figures in sorted(numbers["arms"].items()):
         budgets = list(figures["budget_per_seed"].values())
-
-        def mean(key: str, budgets: list[dict[str, float]] = budgets) -> float:
-            return sum(b[key] for b in budgets) / len(budgets)
-
+        mean = {key: sum(b[key] for b in budgets) / len(budgets) for key in budgets[0]}
         seeds = list(figures["per_seed"].values())
         falls = sum(s["fall_rate"] for s in seeds) / len(seeds)
         walker, hardcore = figures["return_iqm"], figures["hardcore_return_iqm"]
@@ -364,10 +361,10 @@ def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
             f"| {arm} | {len(seeds)} | {walker['iqm']:.1f} [{walker['ci95'][0]:.1f}, "
             f"{walker['ci95'][1]:.1f}] | {hardcore['iqm']:.1f} [{hardcore['ci95'][0]:.1f}, "
             f"{hardcore['ci95'][1]:.1f}] | {falls:.3f} | "
-            f"{mean('pool_training_steps') / 1e6:.2f} M + "
-            f"{mean('learner_training_steps') / 1e6:.2f} M | "
-            f"{mean('selection_episode_steps') / 1e6:.2f} M + "
-            f"{mean('report_episode_steps') / 1e6:.2f} M | {mean('worker_hours'):.2f} |"
+            f"{mean['pool_training_steps'] / 1e6:.2f} M + "
+            f"{mean['learner_training_steps'] / 1e6:.2f} M | "
+            f"{mean['selection_episode_steps'] / 1e6:.2f} M + "
+            f"{mean['report_episode_steps'] / 1e6:.2f} M | {mean['worker_hours']:.2f} |"
         )
     per_seed_rows = []
     for seed in sorted(numbers["arms"]["minsub"]["per_seed"], key=int):
