@@ -60,9 +60,9 @@ COMPARED = (
     "bc",
 )
 CLONES = {"bc": "minsub", "bc-experts": "experts"}
+"""The clone arms and whose R each clones (`results/campaign.py`'s vehicle runs)."""
 BOUGHT_WITH = {"final-weights": "minsub"}
 """Arms whose run uses what another run bought (the final weights), and that run's arm."""
-"""The clone arms and whose R each clones (`results/campaign.py`'s vehicle runs)."""
 ENV_KEYS = ((WALKER, "return"), (HARDCORE, "hardcore_return"))
 
 
