@@ -380,7 +380,7 @@ def markdown_rows(numbers: dict[str, Any]) -> dict[str, list[str]]:
     return {"paired": paired_rows, "arms": arm_rows, "per_seed": per_seed_rows}
 
 
-PER_SEED_ARMS = ("minsub", "ppo", "ppo-last", "iteration-0", "final-weights")
+PER_SEED_ARMS = ("minsub", "ppo", "ppo-last", "iteration-0", "frozen", "final-weights", "bc")
 """The columns of docs/RESULTS.md's per-seed table (return, fall rate, held-out gamma)."""
 
 
