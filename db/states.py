@@ -106,9 +106,6 @@ class PoolEventKind(StrEnum):
 class EpisodePurpose(StrEnum):
     """Which seeds an evaluation episode ran on (ALGORITHM.md section 7.1)."""
 
-    FINAL = "final_retrain"
-    """trains learner i of the final retraining (ALGORITHM.md 7.2): from scratch under the run's
-    final weights, after its last iteration T (iteration T + 1)"""
     SELECTION = "selection"
     """the M common seeds every decision reads"""
     REPORT = "report"
