@@ -163,3 +163,29 @@ def test_the_architecture_and_the_interfaces_describe_public_contracts() -> None
         for hit in private.findall(text)
     ]
     assert not named, named
+
+
+def test_the_modules_the_docs_list_exist() -> None:
+    """The modules INTERFACES.md lists (a bullet `- `name``) and ARCHITECTURE.md's module tables
+    (`name.py` in the first column) exist: a bare module name has no dot for the check above
+    (`results` and `reports` outlived their renaming to `held_out` and `summaries`)."""
+    bullet = re.compile(r"^- `([A-Za-z_][\w.]*)`")
+    cell = re.compile(r"`([A-Za-z_]\w*)\.py`")
+    listed = [
+        ("INTERFACES.md", line, name)
+        for line, text in enumerate((ROOT / "docs" / "INTERFACES.md").read_text().splitlines(), 1)
+        if (m := bullet.match(text)) and (name := m.group(1))
+    ]
+    listed += [
+        ("ARCHITECTURE.md", line, name)
+        for line, text in enumerate((ROOT / "docs" / "ARCHITECTURE.md").read_text().splitlines(), 1)
+        if text.startswith("| `")
+        for name in cell.findall(text.split("|")[1])
+    ]
+    assert len(listed) > 30  # both lists were read
+    missing = [f"{doc}:{line} {name}" for doc, line, name in listed if not _is_module(name)]
+    assert not missing, missing
+
+
+def _is_module(name: str) -> bool:
+    return name in MODULES or bool(BY_LAST.get(name))
