@@ -32,7 +32,13 @@ def initial_views(dialect: str) -> dict[str, str]:
 
 def views_for(dialect: str) -> dict[str, str]:
     """Every view of the head schema, for `sqlite` or `postgresql`."""
-    return {**initial_views(dialect), **REPORT_VIEWS, **DEMONSTRATOR_VIEWS, **SELECTION_VIEWS}
+    return {
+        **initial_views(dialect),
+        **REPORT_VIEWS,
+        **DEMONSTRATOR_VIEWS,
+        "selection_decisions": SELECTION_DECISIONS[dialect],
+        **SELECTION_VIEWS,
+    }
 
 
 VIEWS: dict[str, str] = {
@@ -111,11 +117,9 @@ DEMONSTRATOR_VIEWS: dict[str, str] = {
     """,
 }
 
-# Views of migration 0008 (deciding on enough evidence, ALGORITHM.md section 7.2).
-SELECTION_VIEWS: dict[str, str] = {
-    # One row per candidate: the selection episodes it has (M from its training job, more from
-    # the selection rounds it was in), the rounds, and what its iteration decided.
-    "selection_decisions": """
+# Views of migration 0008 (deciding on enough evidence, ALGORITHM.md section 7.2), as 0008
+# made them; `selection_decisions` is 0010's now (`SELECTION_DECISIONS`).
+SELECTION_DECISIONS_0008 = """
         SELECT j.run_id, j.iteration, j.slot AS candidate, j.model_id,
                a."count" AS selection_episodes,
                (SELECT COUNT(*) FROM jobs s
@@ -129,7 +133,48 @@ SELECTION_VIEWS: dict[str, str] = {
           ON a.model_id = j.model_id AND a.env_id = r.env_id AND a.purpose = 'selection'
         LEFT JOIN iterations i ON i.run_id = j.run_id AND i."index" = j.iteration
         WHERE j.kind = 'candidate'
-    """,
+"""
+
+# One row per candidate (migration 0010): the selection episodes its learner contest compared
+# it on (its iteration's `selection_episodes` for its slot; an iteration stored before 0008 has
+# none, and its fixed rule compared every candidate on the run's `eval_episodes`), all the
+# selection episodes stored for its model by now (more where it was tested again later, as the
+# incumbent of a best-so-far comparison: 0008's view gave these as the contest's), the rounds of
+# its own iteration, and what its iteration decided. JSON is read in each dialect's own syntax.
+_SELECTION_DECISIONS = """
+        SELECT j.run_id, j.iteration, j.slot AS candidate, j.model_id,
+               CASE WHEN i.state <> 'updated' OR j.model_id IS NULL THEN NULL
+                    WHEN {json_type}(i.selection_episodes) = 'object'
+                    THEN CAST({slot_count} AS INTEGER)
+                    ELSE CAST({eval_episodes} AS INTEGER) END AS selection_episodes,
+               a."count" AS stored_selection_episodes,
+               (SELECT COUNT(*) FROM jobs s
+                WHERE s.run_id = j.run_id AND s.kind = 'selection'
+                  AND s.iteration = j.iteration AND s.model_id = j.model_id) AS rounds,
+               CASE WHEN i.chosen_model_id = j.model_id THEN 1 ELSE 0 END AS chosen,
+               i.gamma AS selection_gamma, i.confident_gamma
+        FROM jobs j
+        JOIN runs r ON r.id = j.run_id
+        LEFT JOIN episode_arrays a
+          ON a.model_id = j.model_id AND a.env_id = r.env_id AND a.purpose = 'selection'
+        LEFT JOIN iterations i ON i.run_id = j.run_id AND i."index" = j.iteration
+        WHERE j.kind = 'candidate'
+"""
+SELECTION_DECISIONS = {
+    "sqlite": _SELECTION_DECISIONS.format(
+        json_type="json_type",
+        slot_count="""json_extract(i.selection_episodes, '$."' || j.slot || '"')""",
+        eval_episodes="json_extract(r.config, '$.eval_episodes')",
+    ),
+    "postgresql": _SELECTION_DECISIONS.format(
+        json_type="json_typeof",
+        slot_count="i.selection_episodes ->> CAST(j.slot AS TEXT)",
+        eval_episodes="r.config ->> 'eval_episodes'",
+    ),
+}
+
+# The other view of migration 0008.
+SELECTION_VIEWS: dict[str, str] = {
     # One row per run: its result model and which kind it is (the best-so-far learner, or a
     # learner of the final retraining that beat it), with the result's held-out figures.
     "run_results": """

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-from db.views import SELECTION_VIEWS
+from db.views import SELECTION_DECISIONS_0008, SELECTION_VIEWS
 
 revision: str = "0008"
 down_revision: str | None = "0007"
@@ -30,12 +30,12 @@ def upgrade() -> None:
         batch_op.add_column(sa.Column("final_choice", sa.JSON(), nullable=True))
     # Every result stored before this revision is the best-so-far model.
     op.execute("UPDATE runs SET result_kind = 'best_so_far' WHERE result IS NOT NULL")
-    for name, body in SELECTION_VIEWS.items():
+    for name, body in {"selection_decisions": SELECTION_DECISIONS_0008, **SELECTION_VIEWS}.items():
         op.execute(f"CREATE VIEW {name} AS {body}")
 
 
 def downgrade() -> None:
-    for name in SELECTION_VIEWS:
+    for name in ("selection_decisions", *SELECTION_VIEWS):
         op.execute(f"DROP VIEW {name}")
     with op.batch_alter_table("runs", schema=None) as batch_op:
         batch_op.drop_column("final_choice")
