@@ -348,20 +348,24 @@ class JobRunner:
             return None
         parent_id = job.spec.parent_model_id
         parent_ref = None if parent_id is None else self._shared(parent_id)
-        # Absolute: a Ray worker's working directory is its node's (`ray start`'s), not ours.
-        checkpoints = (self.storage / "checkpoints" / f"job-{job.job_id}").absolute()
-        logs = None
+        return self.dispatcher.submit(job.job_id, self._attempt_spec(job), parent_ref)
+
+    def _attempt_spec(self, job: TrackedJob) -> JobSpec:
+        """The job's spec with this attempt's checkpoint and TensorBoard folders where it has
+        them, absolute (a Ray worker's working directory is its node's, `ray start`'s, not
+        ours); else the stored spec itself, not rebuilt (a rebuild checks it all again)."""
+        train = job.spec.train
+        if train is None:
+            return job.spec
+        checkpoints = logs = None
+        if train.checkpoint_every:
+            checkpoints = str((self.storage / "checkpoints" / f"job-{job.job_id}").absolute())
         if self.tensorboard_dir is not None:
             logs = str((self.tensorboard_dir / f"job-{job.job_id}").absolute())
-        spec = job.spec
-        if spec.train is not None:
-            train = dataclasses.replace(
-                spec.train,
-                checkpoint_dir=str(checkpoints) if spec.train.checkpoint_every else None,
-                tensorboard_dir=logs,
-            )
-            spec = dataclasses.replace(spec, train=train)
-        return self.dispatcher.submit(job.job_id, spec, parent_ref)
+        if (checkpoints, logs) == (train.checkpoint_dir, train.tensorboard_dir):
+            return job.spec
+        attempt = dataclasses.replace(train, checkpoint_dir=checkpoints, tensorboard_dir=logs)
+        return dataclasses.replace(job.spec, train=attempt)
 
     def _shared(self, model_id: int) -> object:
         """The dispatcher's handle to model `model_id`'s artifact, read and its hash checked

@@ -226,7 +226,7 @@ def check_overrides(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dic
         json.dumps(plain, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"hyperparams: must be plain JSON-able data ({exc})") from None
-    resolve(algo, env_id, plain)
+    _checked(algo, env_id, plain)
     return plain
 
 
@@ -235,6 +235,13 @@ def resolve(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, A
 
     Raises `ValueError` naming an unknown or ill-typed key.
     """
+    return copy.deepcopy(_checked(algo, env_id, overrides))
+
+
+def _checked(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults for (algo, env_id), then `overrides`, checked; its values are the defaults'
+    and the overrides' own objects (`resolve` copies them; a check only reads): every job spec
+    is checked when it is built, and a deep copy per check was most of a submission's own cost."""
     if algo not in ALGORITHMS:
         raise ValueError(f"algo: unknown algorithm {algo!r}; known: {sorted(ALGORITHMS)}")
     unknown = sorted(set(overrides) - allowed_keys(algo))
@@ -242,9 +249,7 @@ def resolve(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, A
         raise ValueError(
             f"hyperparams: unknown key(s) {unknown} for {algo}; known: {sorted(allowed_keys(algo))}"
         )
-    merged = copy.deepcopy(_BASE[algo])
-    merged.update(copy.deepcopy(DEFAULTS.get(env_id, {}).get(algo, {})))
-    merged.update(copy.deepcopy(dict(overrides)))
+    merged = {**_BASE[algo], **DEFAULTS.get(env_id, {}).get(algo, {}), **overrides}
     _check(merged)
     return merged
 
