@@ -220,6 +220,28 @@ def test_a_relative_storage_reaches_the_workers_as_absolute_folders(tmp_path: Pa
             assert Path(folder).is_relative_to(tmp_path / "storage"), folder
 
 
+@pytest.mark.parametrize(("checkpoint_every", "tensorboard"), [(0, False), (0, True), (128, False)])
+def test_an_attempt_gets_only_the_folders_it_uses(
+    tmp_path: Path, checkpoint_every: int, tensorboard: bool
+) -> None:
+    """A training's attempt names a checkpoint folder only when it checkpoints and a TensorBoard
+    folder only with the tracker; without either it is the spec as stored (not rebuilt)."""
+    config = tiny_config(iterations=1, checkpoint_every=checkpoint_every)
+    engine = make_engine(f"sqlite:///{tmp_path / 'minsub.db'}")
+    upgrade(engine)
+    run_id = create_run(engine, config, storage_root=tmp_path)
+    dispatcher = scripted(engine)
+    assert (
+        drive(engine, run_id, tmp_path, [], dispatcher=dispatcher, tensorboard=tensorboard)
+        == "done"
+    )
+    trainings = [s.spec.train for s in dispatcher.submissions if s.spec.train is not None]
+    assert trainings
+    for train in trainings:
+        assert (train.checkpoint_dir is not None) == (checkpoint_every > 0)
+        assert (train.tensorboard_dir is not None) == tensorboard
+
+
 def test_a_run_resumed_after_a_crash_continues_its_trackers_without_a_duplicated_step(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
