@@ -1,7 +1,7 @@
-"""The view `selection_decisions` (migration 0010), on every backend: a candidate's selection
-episodes are those its learner contest compared it on, beside all those stored for its model
-(more where the chosen one was tested again later, as the incumbent of a best-so-far
-comparison)."""
+"""Schema 0010, on every backend: what holds nothing is SQL's NULL, a run without a result has no
+`result_kind`, and the view `selection_decisions` gives a candidate the selection episodes its
+learner contest compared it on, beside all those stored for its model (more where the chosen
+one was tested again later, as the incumbent of a best-so-far comparison)."""
 
 from __future__ import annotations
 
@@ -118,6 +118,19 @@ def test_a_run_without_a_result_loses_the_result_kind_0008_gave_it(url: str) -> 
     assert _result_kinds(engine) == ["best_so_far", "best_so_far"]  # 0008's, for both
     upgrade(engine)
     assert _result_kinds(engine) == ["best_so_far", None]
+    with engine.connect() as conn:  # the JSON null became SQL's NULL
+        assert conn.execute(text("SELECT id FROM runs WHERE result IS NULL")).scalars().all() == [2]
+    engine.dispose()
+
+
+def test_a_none_is_written_as_sql_null(url: str) -> None:
+    engine = make_engine(url)
+    upgrade(engine)
+    with session_scope(engine) as s:
+        s.add(Run(config={}, seed=0, env_id=ENV, features=[], versions={}, result=None))
+    with engine.connect() as conn:
+        nulls = "SELECT count(*) FROM runs WHERE result IS NULL AND final_choice IS NULL"
+        assert conn.execute(text(nulls)).scalar_one() == 1
     engine.dispose()
 
 
