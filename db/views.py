@@ -1,5 +1,6 @@
 """SQL views for users (docs/SQL.md). Plain SQL that SQLite and PostgreSQL both accept, except
-`support_vectors`, which unnests JSON arrays in each dialect's own way."""
+`support_vectors`, which unnests JSON arrays in each dialect's own way, and
+`selection_decisions` (`SELECTION_DECISIONS`), which reads a JSON key in each one's own way."""
 
 # One row per support vector, from the arrays of `support_sets`.
 SUPPORT_VECTORS = {

@@ -100,7 +100,7 @@ def test_a_candidate_tested_again_later_keeps_its_contests_count(url: str) -> No
     engine.dispose()
 
 
-def test_a_run_without_a_result_loses_the_result_kind_0008_gave_it(url: str) -> None:
+def test_a_run_not_done_without_a_result_loses_the_result_kind_0008_gave_it(url: str) -> None:
     engine = make_engine(url)
     upgrade(engine, revision="0007")
     runs = table(
@@ -111,15 +111,20 @@ def test_a_run_without_a_result_loses_the_result_kind_0008_gave_it(url: str) -> 
     now = "2026-12-24 00:00:00"
     common = {"seed": 0, "env_id": ENV, "config": {}, "features": [], "versions": {}}
     with engine.begin() as conn:  # as 0007 wrote them: a None result is the JSON value null
-        for run_id, state, result in ((1, "done", {"model": 3}), (2, "interrupted", None)):
+        for run_id, state, result in (
+            (1, "done", {"model": 3}),
+            (2, "interrupted", None),
+            (3, "done", None),  # done without a result (no report episodes): best_so_far
+        ):
             row = {"id": run_id, "state": state, "result": result, **common}
             conn.execute(insert(runs).values(created_at=now, updated_at=now, **row))
     upgrade(engine, revision="0009")
-    assert _result_kinds(engine) == ["best_so_far", "best_so_far"]  # 0008's, for both
+    assert _result_kinds(engine) == ["best_so_far"] * 3  # 0008's, for all
     upgrade(engine)
-    assert _result_kinds(engine) == ["best_so_far", None]
+    assert _result_kinds(engine) == ["best_so_far", None, "best_so_far"]
     with engine.connect() as conn:  # the JSON null became SQL's NULL
-        assert conn.execute(text("SELECT id FROM runs WHERE result IS NULL")).scalars().all() == [2]
+        nulls = text("SELECT id FROM runs WHERE result IS NULL ORDER BY id")
+        assert conn.execute(nulls).scalars().all() == [2, 3]
     engine.dispose()
 
 

@@ -8,6 +8,7 @@ or kill a real `minsub-orch launch` with -9 and resume it.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -27,6 +28,7 @@ from db.models import Iteration, Job, Run
 from db.schema import upgrade
 from db.states import TRAINING_KINDS, IterationState, JobState, RunState
 from orchestrator import coordinator as coordinator_module
+from orchestrator import jobs as jobs_module
 from orchestrator.artifacts import run_folder
 from orchestrator.config import ExperimentConfig, config_to_toml
 from orchestrator.coordinator import Coordinator, create_run
@@ -47,6 +49,7 @@ from orchestrator.tracking import (
 )
 from tests.orchestrator.scripted import ScriptedDispatcher
 from tests.support import InlineDispatcher, final_state, free_port, tiny_config
+from workers.specs import JobSpec, TrainSpec
 
 CONFIG = tiny_config()
 """Three iterations, with held-out reports of two episodes and a result on four."""
@@ -220,12 +223,23 @@ def test_a_relative_storage_reaches_the_workers_as_absolute_folders(tmp_path: Pa
             assert Path(folder).is_relative_to(tmp_path / "storage"), folder
 
 
-@pytest.mark.parametrize(("checkpoint_every", "tensorboard"), [(0, False), (0, True), (128, False)])
+@pytest.mark.parametrize(
+    ("checkpoint_every", "tensorboard"), [(0, False), (0, True), (128, False), (128, True)]
+)
 def test_an_attempt_gets_only_the_folders_it_uses(
-    tmp_path: Path, checkpoint_every: int, tensorboard: bool
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, checkpoint_every: int, tensorboard: bool
 ) -> None:
     """A training's attempt names a checkpoint folder only when it checkpoints and a TensorBoard
-    folder only with the tracker; without either it is the spec as stored (not rebuilt)."""
+    folder only with the tracker; without either it is the spec as stored, not rebuilt."""
+    rebuilt: list[object] = []
+    replace = dataclasses.replace
+
+    def counting(obj: Any, /, **changes: Any) -> Any:
+        if isinstance(obj, JobSpec | TrainSpec):
+            rebuilt.append(obj)
+        return replace(obj, **changes)
+
+    monkeypatch.setattr(jobs_module.dataclasses, "replace", counting)
     config = tiny_config(iterations=1, checkpoint_every=checkpoint_every)
     engine = make_engine(f"sqlite:///{tmp_path / 'minsub.db'}")
     upgrade(engine)
@@ -240,6 +254,8 @@ def test_an_attempt_gets_only_the_folders_it_uses(
     for train in trainings:
         assert (train.checkpoint_dir is not None) == (checkpoint_every > 0)
         assert (train.tensorboard_dir is not None) == tensorboard
+    # Two rebuilds (the TrainSpec, then the JobSpec around it) per training, or none at all.
+    assert len(rebuilt) == (2 * len(trainings) if checkpoint_every or tensorboard else 0)
 
 
 def test_a_run_resumed_after_a_crash_continues_its_trackers_without_a_duplicated_step(

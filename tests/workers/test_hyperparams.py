@@ -4,13 +4,14 @@
 from __future__ import annotations
 
 import ast
+import copy
 import importlib.util
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from workers.hyperparams import DEFAULTS
+from workers.hyperparams import DEFAULTS, check_overrides, resolve
 from workers.learners import BY_NAME, OFF_POLICY
 from workers.specs import TrainSpec
 from workers.training import build_model
@@ -65,3 +66,21 @@ def test_sb3_builds_the_off_policy_defaults_as_the_zoo_wrote_them(algo: str, env
             )
     finally:
         built.venv.close()
+
+
+@pytest.mark.parametrize("algo", list(BY_NAME))
+def test_resolve_hands_out_a_copy_the_defaults_do_not_share(algo: str) -> None:
+    """A check reads the defaults in place (`check_overrides`); `resolve` must still give each
+    caller its own nested values, or a caller's change would reach every later job."""
+    env_id = "BipedalWalker-v3"
+    before, expected = copy.deepcopy(DEFAULTS), resolve(algo, env_id, {})
+    overrides = {"policy_kwargs": {"net_arch": [8]}}
+    assert check_overrides(algo, env_id, overrides) == overrides
+    handed_out = [resolve(algo, env_id, {}), resolve(algo, env_id, overrides)]
+    nested = [v for hp in handed_out for v in hp.values() if isinstance(v, dict | list)]
+    assert nested  # policy_kwargs at least
+    for value in nested:
+        value.clear()
+    assert resolve(algo, env_id, {}) == expected
+    assert before == DEFAULTS
+    assert overrides == {"policy_kwargs": {"net_arch": [8]}}
