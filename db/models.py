@@ -87,18 +87,18 @@ class Run(Base):
     seed: Mapped[int]
     env_id: Mapped[str] = mapped_column(String(200))
     features: Mapped[list[Any]]
-    scales: Mapped[list[Any] | None] = mapped_column(JSON_OR_NULL)
+    scales: Mapped[list[Any] | None]
     versions: Mapped[dict[str, Any]]
     message: Mapped[str | None] = mapped_column(Text)
     best_model_id: Mapped[int | None]
     """the run's result (ALGORITHM.md section 5); no foreign key, to keep the schema acyclic"""
-    result: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    result: Mapped[dict[str, Any] | None]
     """the result model measured on the final report episodes (section 7.1; `status --json`'s
     `result`): written once, when the run is done"""
     result_kind: Mapped[ResultKind | None] = mapped_column(StoredEnum(ResultKind))
     """which kind of model `best_model_id` is (ALGORITHM.md 7.2): the best-so-far learner, or a
     learner of the final retraining; null until the run's result model is decided"""
-    final_choice: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    final_choice: Mapped[dict[str, Any] | None]
     """the final retraining's decision (`orchestrator.decisions.FinalChoice.as_json`): its best
     learner and the best-so-far model, the gamma and J each was scored at, on how many
     selection episodes; null without a final retraining"""
@@ -133,16 +133,16 @@ class Iteration(Base):
     parent_model_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
     chosen_model_id: Mapped[int | None] = mapped_column(ForeignKey("models.id"))
     chosen_candidate: Mapped[int | None]
-    learner_features: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    learner_features: Mapped[dict[str, Any] | None]
     subdominance: Mapped[float | None]
-    weights_next: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
-    alphas_next: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
-    support_counts: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
-    support_counts_next: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    weights_next: Mapped[dict[str, Any] | None]
+    alphas_next: Mapped[dict[str, Any] | None]
+    support_counts: Mapped[dict[str, Any] | None]
+    support_counts_next: Mapped[dict[str, Any] | None]
     gamma: Mapped[float | None]
     gamma_exact: Mapped[float | None]
     gamma_strict: Mapped[float | None]
-    gamma_per_feature: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    gamma_per_feature: Mapped[dict[str, Any] | None]
     return_mean: Mapped[float | None]
     return_std: Mapped[float | None]
     return_iqm: Mapped[float | None]
@@ -160,7 +160,7 @@ class Iteration(Base):
     """sequential selection (ALGORITHM.md 7.2): the chosen model's gamma counting only the rows of
     R on which every margin holds at the selection confidence; what best-so-far and the stop
     rule read there. Null under the fixed rule, where they read `gamma`"""
-    selection_episodes: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    selection_episodes: Mapped[dict[str, Any] | None]
     """per candidate slot, the selection episodes the learner choice compared it on (M under
     the fixed rule; more after selection rounds, fewer than the leader's once it left)"""
     chosen_episodes: Mapped[int | None]
@@ -171,7 +171,7 @@ class Iteration(Base):
     report_gamma: Mapped[float | None]
     report_gamma_exact: Mapped[float | None]
     report_gamma_strict: Mapped[float | None]
-    report_gamma_per_feature: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    report_gamma_per_feature: Mapped[dict[str, Any] | None]
     report_return_mean: Mapped[float | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime | None] = mapped_column(default=None, onupdate=utcnow)
@@ -250,7 +250,7 @@ class Model(Base):
     timesteps: Mapped[int]
     artifact_hash: Mapped[str] = mapped_column(String(64), index=True)
     artifact_path: Mapped[str] = mapped_column(Text)
-    features: Mapped[dict[str, Any] | None] = mapped_column(JSON_OR_NULL)
+    features: Mapped[dict[str, Any] | None]
     """normalised mean feature vector f* under its run's features and scales"""
     return_mean: Mapped[float | None]
     """mean environment return (all weights 1) over its evaluation episodes"""

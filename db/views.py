@@ -118,11 +118,11 @@ DEMONSTRATOR_VIEWS: dict[str, str] = {
     """,
 }
 
-# Views of migration 0008 (deciding on enough evidence, ALGORITHM.md section 7.2), as 0008
-# made them; `selection_decisions` is 0010's now (`SELECTION_DECISIONS`).
-SELECTION_DECISIONS_0008 = """
+# One row per candidate, the rounds of its own iteration and what its iteration decided; the
+# selection episodes (`{episodes}`) are what 0008 and 0010 tell apart.
+_CANDIDATE_DECISIONS = """
         SELECT j.run_id, j.iteration, j.slot AS candidate, j.model_id,
-               a."count" AS selection_episodes,
+               {episodes},
                (SELECT COUNT(*) FROM jobs s
                 WHERE s.run_id = j.run_id AND s.kind = 'selection'
                   AND s.iteration = j.iteration AND s.model_id = j.model_id) AS rounds,
@@ -136,42 +136,35 @@ SELECTION_DECISIONS_0008 = """
         WHERE j.kind = 'candidate'
 """
 
-# One row per candidate (migration 0010): the selection episodes its learner contest compared
-# it on (its iteration's `selection_episodes` for its slot; an iteration stored before 0008 has
-# none, and its fixed rule compared every candidate on the run's `eval_episodes`), all the
-# selection episodes stored for its model by now (more where it was tested again later, as the
-# incumbent of a best-so-far comparison: 0008's view gave these as the contest's), the rounds of
-# its own iteration, and what its iteration decided. JSON is read in each dialect's own syntax.
-_SELECTION_DECISIONS = """
-        SELECT j.run_id, j.iteration, j.slot AS candidate, j.model_id,
-               CASE WHEN i.state <> 'updated' OR j.model_id IS NULL THEN NULL
+# `selection_decisions` as migration 0008 made it (deciding on enough evidence, ALGORITHM.md
+# section 7.2): every selection episode stored for the candidate's model.
+SELECTION_DECISIONS_0008 = _CANDIDATE_DECISIONS.format(episodes='a."count" AS selection_episodes')
+
+# `selection_decisions` of migration 0010: the selection episodes the candidate's learner
+# contest compared it on (its iteration's `selection_episodes` for its slot; an iteration stored
+# before 0008 has none, and its fixed rule compared every candidate on the run's
+# `eval_episodes`), beside all those stored for its model by now (more where it was tested
+# again later, as the incumbent of a best-so-far comparison: 0008's view gave these as the
+# contest's). JSON is read in each dialect's own syntax.
+_CONTEST_EPISODES = """CASE WHEN i.state <> 'updated' OR j.model_id IS NULL THEN NULL
                     WHEN {json_type}(i.selection_episodes) = 'object'
                     THEN CAST({slot_count} AS INTEGER)
                     ELSE CAST({eval_episodes} AS INTEGER) END AS selection_episodes,
-               a."count" AS stored_selection_episodes,
-               (SELECT COUNT(*) FROM jobs s
-                WHERE s.run_id = j.run_id AND s.kind = 'selection'
-                  AND s.iteration = j.iteration AND s.model_id = j.model_id) AS rounds,
-               CASE WHEN i.chosen_model_id = j.model_id THEN 1 ELSE 0 END AS chosen,
-               i.gamma AS selection_gamma, i.confident_gamma
-        FROM jobs j
-        JOIN runs r ON r.id = j.run_id
-        LEFT JOIN episode_arrays a
-          ON a.model_id = j.model_id AND a.env_id = r.env_id AND a.purpose = 'selection'
-        LEFT JOIN iterations i ON i.run_id = j.run_id AND i."index" = j.iteration
-        WHERE j.kind = 'candidate'
-"""
+               a."count" AS stored_selection_episodes"""
 SELECTION_DECISIONS = {
-    "sqlite": _SELECTION_DECISIONS.format(
-        json_type="json_type",
-        slot_count="""json_extract(i.selection_episodes, '$."' || j.slot || '"')""",
-        eval_episodes="json_extract(r.config, '$.eval_episodes')",
-    ),
-    "postgresql": _SELECTION_DECISIONS.format(
-        json_type="json_typeof",
-        slot_count="i.selection_episodes ->> CAST(j.slot AS TEXT)",
-        eval_episodes="r.config ->> 'eval_episodes'",
-    ),
+    dialect: _CANDIDATE_DECISIONS.format(episodes=_CONTEST_EPISODES.format(**json))
+    for dialect, json in {
+        "sqlite": {
+            "json_type": "json_type",
+            "slot_count": """json_extract(i.selection_episodes, '$."' || j.slot || '"')""",
+            "eval_episodes": "json_extract(r.config, '$.eval_episodes')",
+        },
+        "postgresql": {
+            "json_type": "json_typeof",
+            "slot_count": "i.selection_episodes ->> CAST(j.slot AS TEXT)",
+            "eval_episodes": "r.config ->> 'eval_episodes'",
+        },
+    }.items()
 }
 
 # The other view of migration 0008.

@@ -240,8 +240,8 @@ def resolve(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, A
 
 def _checked(algo: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """The defaults for (algo, env_id), then `overrides`, checked; its values are the defaults'
-    and the overrides' own objects (`resolve` copies them; a check only reads): every job spec
-    is checked when it is built, and a deep copy per check was most of a submission's own cost."""
+    and the overrides' own objects (`resolve` copies them; a check only reads, so that checking
+    a job spec, as every spec is checked when it is built, copies nothing)."""
     if algo not in ALGORITHMS:
         raise ValueError(f"algo: unknown algorithm {algo!r}; known: {sorted(ALGORITHMS)}")
     unknown = sorted(set(overrides) - allowed_keys(algo))
