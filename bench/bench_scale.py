@@ -31,6 +31,12 @@ code costs without the load that the benchmark's own workers (and the rest of th
 load off core C with `taskset` while it runs): its CPU per result then shows what its code costs,
 not what sharing a core with W task processes adds. Linux only.
 
+`--in-process B` runs without Ray: the tasks run in the coordinator's own thread, B of them at
+each wait (`InProcessDispatcher`), and their CPU is left out of the coordinator's. What remains
+is the coordinator's code alone, outcomes arriving B at a time, with no task process beside it:
+the wall-time columns (ratio, latency, dispatch) then mean nothing. The Ray runs print how many
+outcomes a wait brought ("outcomes/wait", the median over the run), the B that matches them.
+
 `--profile` runs the last plan once more under cProfile (not counted) and prints its top entries.
 `--db` names a PostgreSQL server (a database `bench_scale_<pid>_<n>` is created for each run and
 dropped after); without it each run gets a fresh SQLite file in a temporary folder.
@@ -64,7 +70,8 @@ from db.states import RunState
 from orchestrator.artifacts import read_artifact, write_artifact
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
-from orchestrator.dispatcher import RayDispatcher, init_ray
+from orchestrator.dispatcher import RayDispatcher, execute_job, init_ray
+from orchestrator.jobs import Dispatcher
 from orchestrator.loading import build_config
 from workers.outcome import TaskOutcome
 
@@ -119,6 +126,10 @@ class Timings:
     """each `JobRunner.run` call, in order: the pool, then one per iteration, then the end"""
     reference: list[float] = field(default_factory=list)
     """thread CPU seconds of each `reference_work` run on the coordinator's thread meanwhile"""
+    tasks: list[float] = field(default_factory=list)
+    """thread CPU seconds of each task run on the coordinator's thread (`InProcessDispatcher`)"""
+    batches: list[int] = field(default_factory=list)
+    """outcomes per `_store` call (per wait)"""
 
     def wrap(self, runner: Any) -> None:
         """Time `runner`'s `_start` (a reuse or a submission) per job, with its share of the
@@ -151,15 +162,17 @@ class Timings:
             began = time.perf_counter()
             store(outcomes, waiting)
             share, now = (time.perf_counter() - began) / len(outcomes), time.time()
+            self.batches.append(len(outcomes))
             for outcome in outcomes:
                 self.seconds["_store"][outcome.key] = share
                 self.latency[outcome.key] = now - outcome.finished_at
                 self.dispatch[outcome.key] = outcome.started_at - self.submitted[outcome.key]
 
         def timed_run(*args: Any, **kwargs: Any) -> None:
-            cpu, stored, referenced = time.thread_time(), len(self.latency), sum(self.reference)
+            cpu, stored = time.thread_time(), len(self.latency)
+            aside = sum(self.reference) + sum(self.tasks)
             run(*args, **kwargs)
-            spent = time.thread_time() - cpu - (sum(self.reference) - referenced)
+            spent = time.thread_time() - cpu - (sum(self.reference) + sum(self.tasks) - aside)
             self.stages.append(Stage(spent, len(self.latency) - stored))
 
         def referenced_heartbeat() -> None:
@@ -257,6 +270,45 @@ def fresh_database(server: str | None, n: int) -> Iterator[str]:
         admin.dispose()
 
 
+class InProcessDispatcher:
+    """The tasks run in the coordinator's thread, `batch` of them at each `wait` (no Ray, no
+    task process): what the coordinator's own code costs per result with no process beside it
+    on its core, outcomes arriving `batch` at a time. Each task's thread CPU goes to
+    `Timings.tasks`, which the stage's CPU leaves out."""
+
+    def __init__(self, workers: int, batch: int, timings: Timings) -> None:
+        self.workers, self._batch, self._timings = workers, batch, timings
+        self._queue: list[tuple[int, Any, Any]] = []
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._queue)
+
+    def share(self, model_id: int, data: bytes) -> bytes:
+        return data
+
+    def submit(self, key: int, spec: Any, parent: Any) -> str:
+        self._queue.append((key, spec, parent))
+        return f"in-process-{key}"
+
+    def wait(self, timeout: float) -> list[TaskOutcome]:
+        ready, self._queue = self._queue[: self._batch], self._queue[self._batch :]
+        outcomes = []
+        for key, spec, parent in ready:
+            began = time.thread_time()
+            outcomes.append(execute_job(key, spec, parent, None, synthetic_job))
+            self._timings.tasks.append(time.thread_time() - began)
+        return outcomes
+
+    def progress(self) -> dict[int, tuple[int, int, float]]:
+        return {}
+
+    def cancel_all(self) -> list[int]:
+        keys = [key for key, _, _ in self._queue]
+        self._queue.clear()
+        return keys
+
+
 @dataclass(frozen=True)
 class Measured:
     timings: Timings
@@ -270,8 +322,10 @@ def one_run(
     n: int,
     plan: Plan,
     profile: cProfile.Profile | None = None,
+    batch: int | None = None,
 ) -> Measured:
-    """Create and drive one run of `plan` on a fresh database (number `n`); what it took."""
+    """Create and drive one run of `plan` on a fresh database (number `n`); what it took. With
+    `batch`, the tasks run in this thread (`InProcessDispatcher`), not on Ray."""
     config = synthetic_config(
         candidates=plan.candidates,
         task_seconds=plan.task_seconds,
@@ -282,9 +336,13 @@ def one_run(
         engine = open_writable(url)
         try:
             run_id = create_run(engine, config, storage_root=storage)
-            dispatcher = RayDispatcher(workers=plan.workers, job=synthetic_job)
-            coordinator = Coordinator(engine, run_id, storage_root=storage, dispatcher=dispatcher)
             timings = Timings()
+            dispatcher: Dispatcher = (
+                RayDispatcher(workers=plan.workers, job=synthetic_job)
+                if batch is None
+                else InProcessDispatcher(plan.workers, batch, timings)
+            )
+            coordinator = Coordinator(engine, run_id, storage_root=storage, dispatcher=dispatcher)
             timings.wrap(coordinator.jobs)
             timings.wrap_update(coordinator)
             if profile is not None:
@@ -357,15 +415,16 @@ def pin_process(cores: set[int]) -> None:
             os.sched_setaffinity(int(task), cores)
 
 
-def prepare(db: str | None, workers: int) -> tuple[str, Path]:
+def prepare(db: str | None, workers: int, batch: int | None) -> tuple[str, Path]:
     """The template artifact, a local Ray of `workers` logical CPUs with its task processes
-    started, and one untimed run through every code path; returns the database's backend and
-    the template's folder (to remove at the end)."""
+    started (none with `batch`: the tasks run in this thread), and one untimed run through every
+    code path; returns the database's backend and the template's folder (to remove at the end)."""
     template = Path(tempfile.mkdtemp(prefix="bench-scale-template-"))
     make_template(template)  # before Ray starts: its workers inherit where it is
-    init_ray(address=None, num_cpus=workers)
-    start_workers(workers)
-    one_run(db, 0, Plan(workers, workers, 1.0, 1))
+    if batch is None:
+        init_ray(address=None, num_cpus=workers)
+        start_workers(workers)
+    one_run(db, 0, Plan(workers, workers, 1.0, 1), batch=batch)
     return ("sqlite" if db is None else make_url(db).get_backend_name()), template
 
 
@@ -386,6 +445,13 @@ def arguments() -> argparse.Namespace:
     parser.add_argument(
         "--coordinator-core", type=int, default=None, help="a core of its own for the coordinator"
     )
+    parser.add_argument(
+        "--in-process",
+        type=int,
+        default=None,
+        metavar="B",
+        help="no Ray: the tasks run in the coordinator's thread, B outcomes per wait",
+    )
     args = parser.parse_args()
     core = args.coordinator_core
     if core is not None and (
@@ -395,7 +461,9 @@ def arguments() -> argparse.Namespace:
     return args
 
 
-def start(db: str | None, workers: int, core: int | None) -> tuple[float, str, Path, str]:
+def start(
+    db: str | None, workers: int, core: int | None, batch: int | None
+) -> tuple[float, str, Path, str]:
     """The idle speed of `reference_work`, then `prepare`: with `core`, the first on that core,
     Ray started from the other cores (its processes inherit them), and this process back on
     `core`. Returns the idle CPU, the backend, the template's folder and how it is placed."""
@@ -405,7 +473,7 @@ def start(db: str | None, workers: int, core: int | None) -> tuple[float, str, P
     idle = reference_cpu(500)  # before Ray and its workers start
     if core is not None:
         pin_process(others)
-    backend, template = prepare(db, workers)
+    backend, template = prepare(db, workers, batch)
     if core is None:
         return idle, backend, template, ""
     pin_process({core})
@@ -443,6 +511,7 @@ def report_run(
             ("store ms", store),
             ("submit ms", submit),
             ("CPU ms/result", cpu),
+            ("outcomes/wait", statistics.median(timings.batches)),
             ("slowdown", slowdown),
             ("CPU ms/result at idle speed", cpu / slowdown),
             ("load", load),
@@ -462,7 +531,10 @@ def main() -> None:
     args = arguments()
     plans: list[Plan] = args.runs
     most = max(p.workers for p in plans)
-    idle, backend, template, placed = start(args.db, most, args.coordinator_core)
+    batch: int | None = args.in_process
+    idle, backend, template, placed = start(args.db, most, args.coordinator_core, batch)
+    if batch is not None:
+        placed += f"; no Ray: tasks in the coordinator's thread, {batch} outcomes per wait"
     print(f"{backend}; {most} logical CPUs; load before {os.getloadavg()[0]:.2f}{placed}")
     print_header(
         "| W | S | T s | repeat | it | load | wall s | ratio | results/s "
@@ -473,11 +545,11 @@ def main() -> None:
     runs = [(r, plan) for r in range(args.repeats) for plan in plans]
     for n, (repeat, plan) in enumerate(runs, start=1):
         load = os.getloadavg()[0]
-        measured = one_run(args.db, n, plan)
+        measured = one_run(args.db, n, plan, batch=batch)
         report_run(plan, repeat, load, measured, idle, summary.setdefault(plan, {}))
     if args.profile is not None:  # one more run of the last plan, profiled, not counted
         profile = cProfile.Profile()
-        one_run(args.db, len(runs) + 1, plans[-1], profile)
+        one_run(args.db, len(runs) + 1, plans[-1], profile, batch)
         profile.dump_stats(args.profile)
         print(f"\nprofile of one more run of the last plan: {args.profile}")
         pstats.Stats(profile).sort_stats("tottime").print_stats(25)
