@@ -22,10 +22,13 @@ def _copy(tmp_path: Path, name: str) -> Path:
     return copy
 
 
-def _same(a: Path, b: Path) -> subprocess.CompletedProcess[str]:
+def _same(a: Path, b: Path, *options: str) -> subprocess.CompletedProcess[str]:
     script = REPO / "bench" / "same_decisions.py"
     return subprocess.run(
-        [sys.executable, str(script), str(a), str(b)], capture_output=True, text=True, check=False
+        [sys.executable, str(script), str(a), str(b), *options],
+        capture_output=True,
+        text=True,
+        check=False,
     )
 
 
@@ -75,3 +78,27 @@ def test_any_other_change_is_a_different_decision(
     checked = _same(before, after)
     assert checked.returncode == 1
     assert f"{part:12s} DIFFERENT" in checked.stdout
+
+
+def test_runs_names_the_run_of_each_database_and_no_other_runs_rows_are_compared(
+    before: Path, tmp_path: Path
+) -> None:
+    """The run moved to id 36 of a database that also holds another run's models and episodes
+    (a copy of its own under run 99): `--runs 1 36` finds it the same; without `--runs` the
+    first run's rows are compared, the other run's never."""
+    after = _copy(tmp_path, "after.db")
+    _renumber_models(after)
+    with sqlite3.connect(after) as db:
+        for table in ("models", "iterations", "pool_events", "jobs"):
+            db.execute(f"UPDATE {table} SET run_id = 36")
+        db.execute("UPDATE runs SET id = 36")
+        db.execute("CREATE TEMP TABLE m AS SELECT * FROM models")
+        db.execute("UPDATE m SET id = id + 5000, run_id = 99, return_mean = 0.0")
+        db.execute("INSERT INTO models SELECT * FROM m")
+        db.execute("CREATE TEMP TABLE e AS SELECT * FROM episodes")
+        db.execute("UPDATE e SET id = id + 100000, model_id = model_id + 5000, env_return = 0.0")
+        db.execute("INSERT INTO episodes SELECT * FROM e")
+    named = _same(before, after, "--runs", "1", "36")
+    assert named.returncode == 0, named.stdout + named.stderr
+    assert "models       same (14 entries)" in named.stdout
+    assert _same(before, after).returncode == 0  # the first run of each: 1 and 36
