@@ -28,6 +28,12 @@ what running envs side by side costs in the cache, against the policy calls it s
 ``--calls 1,5,20``: one policy call's CPU time on that many observations, in a tight loop (warm
 caches; the best of 3 x 2,000 calls): the policy's own cost, without the loop's cache effects.
 
+``--pairs N``: N pairs of (raw env, side by side) on the same episodes, the two of a pair run
+back to back (which goes first alternates), and the ratio within each pair: the machine's speed
+drifts by 20 to 30 % over minutes, far less within a pair's few seconds, so the pairs' median
+ratio is the figure that drift moves least (printed with its quartiles, the share of pairs at or
+under 1.3 and the ratio of the two medians).
+
 ``--check-stored``: re-evaluate every stored episode of the run's models with the side-by-side
 evaluator and compare it with the database, field for field (the stored jobs stay valid).
 """
@@ -271,6 +277,40 @@ def bench_groups(
         print(f"  {name:<30} {per * 1e3:.4f} ms/step  {per / raw:.2f}x raw env")
 
 
+def bench_pairs(loaded: LoadedModel, env_id: str, seeds: list[int], pairs: int) -> None:
+    actions = record_actions(loaded, env_id, seeds)
+    steps = sum(len(a) for a in actions)
+    policy = BatchedPolicy(loaded)
+
+    def raw() -> float:
+        return sum(replay(lambda: gym.make(env_id), seeds, actions).values())
+
+    def side_by_side() -> float:
+        return timed(lambda: evaluate(policy, env_id, seeds))[0]
+
+    raws, sides, ratios = [], [], []
+    for n in range(pairs):
+        if n % 2:
+            side, base = side_by_side(), raw()
+        else:
+            base, side = raw(), side_by_side()
+        raws.append(base)
+        sides.append(side)
+        ratios.append(side / base)
+    q1, median, q3 = statistics.quantiles(ratios, n=4) if pairs > 1 else (ratios * 3)
+    under = sum(r <= 1.3 for r in ratios)
+    print(
+        f"\n{env_id}: {len(seeds)} episodes, {steps} steps, {pairs} pairs\n"
+        f"  raw env      median {statistics.median(raws) / steps * 1e3:.4f} ms/step "
+        f"[{min(raws) / steps * 1e3:.4f}, {max(raws) / steps * 1e3:.4f}]\n"
+        f"  side by side median {statistics.median(sides) / steps * 1e3:.4f} ms/step "
+        f"[{min(sides) / steps * 1e3:.4f}, {max(sides) / steps * 1e3:.4f}]\n"
+        f"  ratio within a pair: median {median:.3f}, quartiles [{q1:.3f}, {q3:.3f}], "
+        f"min {min(ratios):.3f}, max {max(ratios):.3f}; {under} of {pairs} at or under 1.3\n"
+        f"  ratio of the medians {statistics.median(sides) / statistics.median(raws):.3f}"
+    )
+
+
 def bench_calls(loaded: LoadedModel, sizes: list[int]) -> None:
     policy = BatchedPolicy(loaded)
     space = loaded.model.observation_space
@@ -340,6 +380,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--groups", help="comma-separated group sizes (see the docstring)")
     parser.add_argument("--calls", help="comma-separated batch sizes (see the docstring)")
+    parser.add_argument("--pairs", type=int, help="pairs of (raw env, side by side)")
     parser.add_argument("--check-stored", action="store_true")
     args = parser.parse_args()
     if args.check_stored:
@@ -359,7 +400,9 @@ def main() -> int:
         bench_calls(loaded, [int(n) for n in args.calls.split(",")])
         return 0
     for env_id in args.env_ids:
-        if args.groups:
+        if args.pairs:
+            bench_pairs(loaded, env_id, seeds, args.pairs)
+        elif args.groups:
             sizes = [int(g) for g in args.groups.split(",")]
             bench_groups(loaded, env_id, seeds, sizes, args.repeats)
         else:
