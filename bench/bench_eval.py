@@ -299,12 +299,15 @@ def bench_pairs(loaded: LoadedModel, env_id: str, seeds: list[int], pairs: int) 
         ratios.append(side / base)
     q1, median, q3 = statistics.quantiles(ratios, n=4) if pairs > 1 else (ratios * 3)
     under = sum(r <= 1.3 for r in ratios)
+
+    def per_step(seconds: list[float]) -> str:
+        ms = [t / steps * 1e3 for t in seconds]
+        return f"median {statistics.median(ms):.4f} ms/step [{min(ms):.4f}, {max(ms):.4f}]"
+
     print(
         f"\n{env_id}: {len(seeds)} episodes, {steps} steps, {pairs} pairs\n"
-        f"  raw env      median {statistics.median(raws) / steps * 1e3:.4f} ms/step "
-        f"[{min(raws) / steps * 1e3:.4f}, {max(raws) / steps * 1e3:.4f}]\n"
-        f"  side by side median {statistics.median(sides) / steps * 1e3:.4f} ms/step "
-        f"[{min(sides) / steps * 1e3:.4f}, {max(sides) / steps * 1e3:.4f}]\n"
+        f"  raw env      {per_step(raws)}\n"
+        f"  side by side {per_step(sides)}\n"
         f"  ratio within a pair: median {median:.3f}, quartiles [{q1:.3f}, {q3:.3f}], "
         f"min {min(ratios):.3f}, max {max(ratios):.3f}; {under} of {pairs} at or under 1.3\n"
         f"  ratio of the medians {statistics.median(sides) / statistics.median(raws):.3f}"

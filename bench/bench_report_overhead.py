@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from collections.abc import Sequence
 from datetime import datetime, timedelta
 
 from sqlalchemy import func, select
@@ -38,7 +39,7 @@ BATCH_GAP = timedelta(seconds=0.2)
 
 
 def batches(
-    rows: list[tuple[JobKind, int, datetime, datetime]],
+    rows: Sequence[tuple[JobKind, int, datetime, datetime]],
 ) -> list[list[tuple[datetime, datetime]]]:
     """(created, started) of the stage's jobs, by batch: same kind and iteration, created within
     `BATCH_GAP` of the one before."""
@@ -81,7 +82,7 @@ def main() -> None:
                 Job.run_id == args.run, Job.kind.in_(HELD_OUT_KINDS)
             )
         )
-    found = batches([tuple(row) for row in stage_jobs])  # type: ignore[misc]
+    found = batches(stage_jobs)
     counted = [b for b in found if len(b) <= args.workers]
     waits = [(max(s for _, s in b) - b[0][0]).total_seconds() for b in counted]
     latency = statistics.median((min(s for _, s in b) - b[0][0]).total_seconds() for b in counted)

@@ -128,6 +128,14 @@ def _diverge(spec: Any, **_: Any) -> Any:
     raise FloatingPointError("NaN in the policy loss (injected by the test)")
 
 
+def copy_sqlite(source: str | Path, target: Path) -> Path:
+    """`target`, a copy of the SQLite database `source`, through SQLite's backup: a file copy
+    could miss committed pages still in the WAL."""
+    with sqlite3.connect(source) as src, sqlite3.connect(target) as dst:
+        src.backup(dst)
+    return target
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

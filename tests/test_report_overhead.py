@@ -9,15 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.support import copy_sqlite
+
 REPO = Path(__file__).resolve().parent.parent
 RUN = REPO / "results" / "quick-sequential.db"
 
 
 def _copy(tmp_path: Path) -> Path:
-    copy = tmp_path / "run.db"
-    with sqlite3.connect(RUN) as source, sqlite3.connect(copy) as target:
-        source.backup(target)
-    return copy
+    return copy_sqlite(RUN, tmp_path / "run.db")
 
 
 def _figures(db: Path) -> dict[str, float]:

@@ -10,16 +10,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.support import copy_sqlite
+
 REPO = Path(__file__).resolve().parent.parent
 RUN = REPO / "results" / "quick-sequential.db"
 SHIFT = 1000
 
 
 def _copy(tmp_path: Path, name: str) -> Path:
-    copy = tmp_path / name
-    with sqlite3.connect(RUN) as source, sqlite3.connect(copy) as target:
-        source.backup(target)  # the WAL's pages too
-    return copy
+    return copy_sqlite(RUN, tmp_path / name)
 
 
 def _same(a: Path, b: Path, *options: str) -> subprocess.CompletedProcess[str]:

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from cli.app import app
 from cli.console import console, errors, fmt
 from orchestrator.config import config_to_toml
-from tests.support import drive_inline, free_port, tiny_config
+from tests.support import copy_sqlite, drive_inline, free_port, tiny_config
 
 runner = CliRunner()
 
@@ -224,12 +224,7 @@ def test_a_bad_hyperparameter_is_one_line_before_anything_is_written(tmp_path: P
 
 
 def test_a_database_of_a_newer_schema_is_refused(finished_run: str, tmp_path: Path) -> None:
-    copy = tmp_path / "newer.db"
-    with (
-        sqlite3.connect(finished_run.removeprefix("sqlite:///")) as src,
-        sqlite3.connect(copy) as dst,
-    ):
-        src.backup(dst)  # WAL: a file copy could miss committed pages
+    copy = copy_sqlite(finished_run.removeprefix("sqlite:///"), tmp_path / "newer.db")
     with sqlite3.connect(copy) as conn:
         conn.execute("UPDATE alembic_version SET version_num = '9999'")
     for args in (["status"], ["launch", "--preset", "smoke"], ["resume", "1"], ["sql", "SELECT 1"]):
