@@ -107,7 +107,7 @@ def _user_error_types() -> tuple[type[Exception], ...]:
     from db.open import DatabaseMissingError, DatabaseUnavailableError
     from db.repository import IterationNotFoundError, RunLockedError, RunNotFoundError
     from db.schema import SchemaError
-    from orchestrator.cluster import ClusterUnreachableError
+    from orchestrator.cluster import ClusterTokenError, ClusterUnreachableError
     from orchestrator.config import ConfigError
 
     return (
@@ -117,6 +117,7 @@ def _user_error_types() -> tuple[type[Exception], ...]:
         IterationNotFoundError,
         RunLockedError,
         ClusterUnreachableError,
+        ClusterTokenError,
         DatabaseMissingError,
         DatabaseUnavailableError,
         ExportTargetExistsError,

@@ -11,15 +11,17 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/minsub-orch
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY minsub_core ./minsub_core
 COPY workers ./workers
 COPY db ./db
 COPY orchestrator ./orchestrator
 COPY cli ./cli
-# The CPU wheel index keeps pip from resolving torch to a multi-GB CUDA build.
+# The CPU wheel index keeps pip from resolving torch to a multi-GB CUDA build; the rest at the
+# lock's versions (constraints.txt), as the README installs them, so that every image of a
+# cluster has the Ray, SB3 and gymnasium the tests passed with.
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
- && pip install .
+ && pip install -c constraints.txt .
 
 COPY docker/entrypoint.sh /usr/local/bin/minsub-entrypoint
 RUN chmod +x /usr/local/bin/minsub-entrypoint

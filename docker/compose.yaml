@@ -3,8 +3,10 @@
 #   docker compose -f docker/compose.yaml up --build --scale ray-worker=3
 #   docker compose -f docker/compose.yaml run --rm coordinator status        # any minsub-orch command
 #
-# Ray has no authentication: its ports stay on the internal network `ray`, which has no route
-# out and publishes nothing to the host. See docs/CLUSTER.md before exposing anything.
+# Ray's ports stay on the internal network `ray`, which has no route out and publishes nothing
+# to the host. Ray 2.61 also requires a token on every cluster: the head makes it in the volume
+# `ray-auth` (its ~/.ray), which the workers and the coordinator mount too. See docs/CLUSTER.md
+# before exposing anything.
 #
 # The project name (minsub-orch) is in docker/.env, not in a top-level `name:`, so that both
 # Compose v2 and Debian's docker-compose (v1) read this file; CI checks it with
@@ -20,6 +22,8 @@ x-image: &image
   environment:
     RAY_HEAD: ray-head:6379
     RAY_CPUS: "2"
+  volumes:
+    - ray-auth:/root/.ray  # the cluster's token (~/.ray/auth_token), made by the head
 
 services:
   ray-head:
@@ -49,6 +53,7 @@ services:
       MINSUB_DB: /data/minsub.db
       MINSUB_STORAGE: /data/minsub-runs
     volumes:
+      - ray-auth:/root/.ray
       - minsub-data:/data
     depends_on:
       ray-head: {condition: service_healthy}
@@ -58,4 +63,5 @@ networks:
     internal: true
 
 volumes:
+  ray-auth:
   minsub-data:

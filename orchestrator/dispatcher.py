@@ -22,7 +22,7 @@ from typing import Any, Protocol
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from orchestrator.cluster import RayLostError, check_address
+from orchestrator.cluster import TOKEN_HOW, ClusterTokenError, RayLostError, check_address
 from workers.logtail import LogTail
 from workers.outcome import JobResult, TaskOutcome
 from workers.specs import JobSpec
@@ -131,7 +131,12 @@ def init_ray(*, address: str | None, num_cpus: int) -> bool:
     address = address or os.environ.get(RAY_ADDRESS_ENV) or None
     if address:
         check_address(address)
-        ray.init(address=address, log_to_driver=False)
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except ray.exceptions.AuthenticationError as err:
+            raise ClusterTokenError(
+                f"the Ray cluster at {address} refused this machine's token ({err}): " + TOKEN_HOW
+            ) from None
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
     return True

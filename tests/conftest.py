@@ -8,6 +8,8 @@ is imported inside the fixtures that need it. `tests/minsub_core/test_light.py` 
 
 from __future__ import annotations
 
+import os
+import secrets
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +18,13 @@ import pytest
 
 # The numeric pin (workers.numerics) before any test loads torch, as `minsub-orch` does.
 import workers  # noqa: F401
+
+# Ray 2.61 requires a token on every cluster, and a `ray start` finds none on a fresh machine
+# (a bare `ray.init()` makes ~/.ray/auth_token; `ray start` does not). One token for the session,
+# in the environment that every process the tests start inherits (pytest-xdist's workers too:
+# the controller loads this module first), so that the suite neither needs nor writes
+# ~/.ray/auth_token. tests/test_docker.py's head makes its own, as the compose head does.
+os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(32))
 
 LONG_POLES = ("tests/test_readme.py", "tests/test_readme_configuration.py")
 """The files of the suite's longest work: the README's commands, in two halves (together 3 to 6

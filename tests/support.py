@@ -136,10 +136,20 @@ def copy_sqlite(source: str | Path, target: Path) -> Path:
     return target
 
 
+def free_ports(count: int) -> list[int]:
+    """`count` distinct loopback ports free now. The sockets stay bound until all are taken:
+    ports taken one after another can repeat (the kernel hands a just-closed port out again),
+    and a Ray node given the same port twice exits at start."""
+    with contextlib.ExitStack() as stack:
+        sockets = [stack.enter_context(socket.socket()) for _ in range(count)]
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in sockets]
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """One loopback port free now; a node that needs several takes them from `free_ports`."""
+    return free_ports(1)[0]
 
 
 def final_state(url: str, run_id: int) -> dict[str, Any]:
@@ -212,14 +222,14 @@ class RayNode:
         env: dict[str, str] | None = None,
     ) -> None:
         """`ray start ARGS`, or `LAUNCHER ARGS` (a script that execs `ray start`, such as
-        docker/entrypoint.sh), with `env` added to the environment."""
+        docker/entrypoint.sh), in the environment `env` (default this process's)."""
         ray = shutil.which("ray")
         assert ray, "the ray CLI is installed with ray[tune]"
         self.process = subprocess.Popen(
             [*(launcher or [ray, "start"]), *args, "--block", "--disable-usage-stats"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            env=os.environ | {"RAY_USAGE_STATS_ENABLED": "0"} | (env or {}),
+            env=(os.environ if env is None else env) | {"RAY_USAGE_STATS_ENABLED": "0"},
             start_new_session=True,
         )
         deadline = time.monotonic() + 120  # a busy machine starts a raylet slowly

@@ -89,14 +89,27 @@ ROLES = {
 }  # fmt: skip
 
 
+MAKE_TOKEN = ["ray", "get-auth-token", "--generate"]
+"""What the head runs before `ray start`: Ray 2.61 requires a token on every cluster."""
+
+
+def _argv(call: dict[str, Any]) -> list[str]:
+    return [Path(call["argv"][0]).name, *call["argv"][1:]]
+
+
 @pytest.mark.parametrize("role", list(ROLES))
 def test_each_role_runs_its_command_on_the_cluster(role: str, tmp_path: Path) -> None:
     args, expected, ray_address = ROLES[role]
     done, calls = run_entrypoint(tmp_path, args, COMPOSE_ENV)
     assert done.returncode == 0, done.stderr
-    assert len(calls) == 1
-    assert [Path(calls[0]["argv"][0]).name, *calls[0]["argv"][1:]] == expected
-    assert calls[0]["RAY_ADDRESS"] == ray_address
+    assert [_argv(c) for c in calls] == ([MAKE_TOKEN] if role == "head" else []) + [expected]
+    assert calls[-1]["RAY_ADDRESS"] == ray_address
+
+
+def test_the_head_makes_no_token_where_the_cluster_runs_without(tmp_path: Path) -> None:
+    done, calls = run_entrypoint(tmp_path, ["head"], COMPOSE_ENV | {"RAY_AUTH_MODE": "disabled"})
+    assert done.returncode == 0, done.stderr
+    assert [_argv(c) for c in calls] == [ROLES["head"][1]]
 
 
 def test_a_ray_address_of_the_users_own_wins_and_roles_need_the_head(tmp_path: Path) -> None:
@@ -132,7 +145,19 @@ def test_the_compose_file_is_valid_and_its_coordinator_uses_the_cluster(tmp_path
     assert calls[0]["RAY_ADDRESS"] == env["RAY_HEAD"]
     head = config["services"]["ray-head"]
     _, calls = run_entrypoint(tmp_path, [str(a) for a in head["command"]], head["environment"])
-    assert calls[0]["argv"][1:3] == ["start", "--head"]
+    assert calls[-1]["argv"][1:3] == ["start", "--head"]
+    # The head makes the cluster's token in its ~/.ray: every service mounts the same volume there.
+    for name, service in config["services"].items():
+        assert ("ray-auth", "/root/.ray") in map(_mount, service["volumes"]), name
+
+
+def _mount(volume: str | dict[str, str]) -> tuple[str, str]:
+    """(source, target) of a volume as `docker-compose config` writes it: v1 a string
+    `source:target[:mode]`, v2 a mapping."""
+    if isinstance(volume, dict):
+        return volume["source"], volume["target"]
+    source, target = volume.split(":")[:2]
+    return source, target
 
 
 # On loopback, for real -------------------------------------------------------------------------
@@ -144,24 +169,31 @@ class Head:
     node_id: str
     env: dict[str, str]
     """RAY_TMPDIR of the head: a bare `ray.init()` with it finds the head, as it would find a
-    `ray start --head` in /tmp/ray; without RAY_ADDRESS."""
+    `ray start --head` in /tmp/ray; without RAY_ADDRESS. HOME: the one whose ~/.ray/auth_token
+    the head made, as compose's volume `ray-auth` shares it."""
+
+
+RAY_SETTINGS = ("RAY_ADDRESS", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_AUTH_MODE")
 
 
 @pytest.fixture(scope="module")
 def head() -> Iterator[Head]:
     """A Ray head (2 CPUs) started by the entrypoint's `head` role in a temporary folder of its
-    own, so that neither it nor the tests disturb any other Ray on this machine."""
-    from tests.support import RayNode, free_port, short_temp_dir
+    own, so that neither it nor the tests disturb any other Ray on this machine, in a fresh HOME
+    and without the session's token: the entrypoint must make the cluster's token itself."""
+    from tests.support import RayNode, free_ports, short_temp_dir
 
-    port = free_port()
+    port, agent_port = free_ports(2)
     temp = short_temp_dir()
-    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env = {k: v for k, v in os.environ.items() if k not in RAY_SETTINGS}
     env |= {"RAY_TMPDIR": temp, "RAY_CPUS": "2", "RAY_USAGE_STATS_ENABLED": "0"}
+    env["HOME"] = str(Path(temp) / "home")
+    Path(env["HOME"]).mkdir()
     node = RayNode(
         [
             f"--port={port}",
             "--node-ip-address=127.0.0.1",
-            f"--dashboard-agent-listen-port={free_port()}",
+            f"--dashboard-agent-listen-port={agent_port}",
         ],
         ready_port=port,
         launcher=["bash", str(ENTRYPOINT), "head"],
@@ -171,14 +203,16 @@ def head() -> Iterator[Head]:
         address = f"127.0.0.1:{port}"
         probe = "import ray, sys; ray.init(address=sys.argv[1], log_to_driver=False); "
         probe += "print(ray.get_runtime_context().get_node_id())"
-        node_id = subprocess.run(
+        probed = subprocess.run(
             [sys.executable, "-c", probe, address],
             env=env,
             capture_output=True,
             text=True,
-            check=True,
             timeout=120,
-        ).stdout.split()[-1]
+        )
+        assert probed.returncode == 0, probed.stderr
+        node_id = probed.stdout.split()[-1]
+        assert (Path(env["HOME"]) / ".ray" / "auth_token").stat().st_size > 0
         yield Head(address, node_id, env)
     finally:
         node.kill()
@@ -240,3 +274,23 @@ def test_launch_without_address_beside_a_running_head_starts_its_own_ray(
     assert "Traceback" not in done.stderr
     nodes = _nodes(db)
     assert nodes and head.node_id not in nodes  # its own local Ray, not the head it found
+
+
+@pytest.mark.slow
+@pytest.mark.cluster
+def test_a_coordinator_with_another_clusters_token_is_refused_in_one_line(
+    head: Head, tmp_path: Path
+) -> None:
+    db = tmp_path / "minsub.db"
+    args = ["--preset", "smoke", "--workers", "1", "--address", head.address, "--db", str(db)]
+    done = subprocess.run(
+        [sys.executable, "-m", "cli", "launch", *args],
+        env=head.env | {"PYTHONPATH": str(ROOT), "RAY_AUTH_TOKEN": "0" * 64},
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"the Ray cluster at {head.address} refused this machine's token" in done.stderr
+    assert "Traceback" not in done.stderr

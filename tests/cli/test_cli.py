@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import sqlite3
 import subprocess
 from pathlib import Path
@@ -333,6 +334,26 @@ def test_ray_address_comes_from_the_environment_too(tmp_path: Path) -> None:
         env={"RAY_ADDRESS": f"127.0.0.1:{free_port()}"},
     )
     assert result.exit_code == 2 and "no Ray cluster listens at 127.0.0.1" in result.output
+    assert not db.exists()
+
+
+@pytest.mark.parametrize("command", ["launch --preset smoke", "resume 1"])
+def test_a_cluster_without_a_token_here_is_refused_before_anything_is_written(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Ray 2.61 requires a token on every cluster, and would refuse only once the run is written.
+    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_AUTH_MODE"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.ray/auth_token
+    db = tmp_path / "minsub.db"
+    with socket.socket() as listener:  # something listens: the address is not the problem
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        address = f"127.0.0.1:{listener.getsockname()[1]}"
+        result = runner.invoke(app, [*command.split(), "--address", address, "--db", str(db)])
+    assert result.exit_code == 2
+    assert f"the Ray cluster at {address} needs its token" in result.output
+    assert "ray get-auth-token" in result.output
     assert not db.exists()
 
 

@@ -26,7 +26,7 @@ from tests.support import (
     RayNode,
     drive_inline,
     final_state,
-    free_port,
+    free_ports,
     short_temp_dir,
     tiny_config,
     wait_for_nodes,
@@ -43,7 +43,7 @@ NODES_AFTER = "SELECT DISTINCT node_id FROM jobs WHERE worker_started_at > ?"
 @pytest.fixture
 def three_nodes() -> Iterator[tuple[str, RayNode]]:
     """(address, one of the two worker nodes); every node is stopped also when the test fails."""
-    port = free_port()
+    port, *worker_ports = free_ports(3)
     temp = short_temp_dir()
     nodes: list[RayNode] = []
     try:
@@ -60,7 +60,7 @@ def three_nodes() -> Iterator[tuple[str, RayNode]]:
                 ready_port=port,
             )
         )
-        for worker_port in (free_port(), free_port()):
+        for worker_port in worker_ports:
             nodes.append(
                 RayNode(
                     [
