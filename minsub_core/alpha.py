@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from minsub_core import _libm
 from minsub_core import _validation as v
 from minsub_core._validation import BoolArray, FloatArray
 from minsub_core.subdominance import _diff_t, _hinges_t, _support_t
@@ -97,7 +98,7 @@ def _eg_alpha(
     """Unchecked EG step from ``dt`` ``(K, N)`` and the support vectors ``(K, N)`` at alpha."""
     n = dt.shape[1]
     g = np.sum(dt, axis=1, where=support_t) / n + lam * alpha
-    return np.clip(alpha * np.exp(-eta * g), lo, hi)
+    return np.clip(alpha * _libm.exp(-eta * g), lo, hi)
 
 
 def eg_alpha(

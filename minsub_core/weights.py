@@ -11,6 +11,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from minsub_core import _libm
 from minsub_core import _validation as v
 from minsub_core._validation import BoolArray, FloatArray
 from minsub_core.subdominance import _diff_t, _hinges_t, _support_t
@@ -36,9 +37,9 @@ def _update_weights(
     """
     n = support_t.shape[1]
     h = alpha * np.count_nonzero(support_t, axis=1) / n
-    z = np.log(w) + eta * h
+    z = _libm.log(w) + eta * h
     z -= z.max()
-    w_new = np.maximum(np.exp(z), _TINY)
+    w_new = np.maximum(_libm.exp(z), _TINY)
     return w_new * (total / w_new.sum())
 
 

@@ -40,7 +40,8 @@ SWITCH = "MINSUB_NUMERICS"
 """``native`` leaves the libraries their own choice (unpinned); anything else pins."""
 NATIVE = "native"
 COMPARED = ("pin", "cpu_capability", "machine")
-"""The parts of `path()` that decide the bits (the CPU's model name is recorded, not compared)."""
+"""The parts of `path()` that decide the bits (the CPU's model name and whether it has AVX-512
+are recorded, not compared)."""
 
 
 def pinned() -> bool:
@@ -75,21 +76,40 @@ def pin_text() -> str:
 
 
 @functools.cache
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields of ``/proc/cpuinfo``; empty where there is none."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as info:
             for line in info:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                if not line.strip():
+                    break
+                name, _, value = line.partition(":")
+                fields[name.strip()] = value.strip()
     except OSError:
         pass
-    return platform.processor() or "unknown"
+    return fields
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
+    return _cpuinfo().get("model name") or platform.processor() or "unknown"
+
+
+def avx512() -> str:
+    """``yes`` or ``no``: whether the CPU has AVX-512 (``avx512f`` in ``/proc/cpuinfo``), or
+    ``unknown``. A model name such as "AMD EPYC" covers CPUs with and without it, and numpy
+    takes other float64 exp and log kernels with it (the MinSub update does not use them)."""
+    flags = _cpuinfo().get("flags")
+    if flags is None:
+        return "unknown"
+    return "yes" if "avx512f" in flags.split() else "no"
 
 
 def path() -> dict[str, str]:
     """The numeric code path of this process: the pin, the CPU capability torch dispatches to,
-    the machine's architecture and the CPU's model. Loads torch (after the pin)."""
+    the machine's architecture, the CPU's model and whether it has AVX-512 (`avx512`). Loads
+    torch (after the pin)."""
     pin()
     import torch
 
@@ -98,6 +118,7 @@ def path() -> dict[str, str]:
         "cpu_capability": str(torch.backends.cpu.get_cpu_capability()),
         "machine": platform.machine(),
         "cpu": cpu_model(),
+        "avx512": avx512(),
     }
 
 

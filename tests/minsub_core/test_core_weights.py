@@ -70,3 +70,49 @@ def test_w_positive_and_sum_preserved(
     assert out.shape == (3,)
     assert np.all(out > 0)
     assert out.sum() == pytest.approx(w0.sum(), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("w", "alpha", "counts", "eta", "expected", "stored"),
+    [
+        (  # results/results.db run 5 (minsub/seed=1), iteration 2
+            ["0x1.3fc1083f93774p+0", "0x1.838a4432d3c05p-1", "0x1.fcf3ab4e05516p-1"],
+            ["0x1.a4c954ffe6901p+1", "0x1.33ffd841193fep+2", "0x1.0000000000000p-1"],
+            [3, 2, 4],
+            "0x1.279a74590331dp-2",
+            ["0x1.773109c26780fp+0", "0x1.bf0312d869d5dp-1", "0x1.529ad9a2c7284p-1"],
+            ["0x1.773109c26780fp+0", "0x1.bf0312d869d5dp-1", "0x1.529ad9a2c7283p-1"],
+        ),
+        (  # run 24 (minsub-s4/seed=0), iteration 3
+            ["0x1.65e47740eaaf8p-1", "0x1.9a1b88bf15508p+0", "0x1.65e47740eaaf8p-1"],
+            ["0x1.0000000000000p-1", "0x1.1b274715a56eap+1", "0x1.0000000000000p-1"],
+            [3, 0, 3],
+            "0x1.0000000000000p-2",
+            ["0x1.77da73bd71556p-1", "0x1.88258c428eaabp+0", "0x1.77da73bd71556p-1"],
+            ["0x1.77da73bd71555p-1", "0x1.88258c428eaabp+0", "0x1.77da73bd71555p-1"],
+        ),
+    ],
+)
+def test_the_update_has_the_same_bits_on_every_cpu(
+    w: list[str],
+    alpha: list[str],
+    counts: list[int],
+    eta: str,
+    expected: list[str],
+    stored: list[str],
+) -> None:
+    """The two w updates of results/results.db whose stored bits (numpy's exp and log on an
+    AVX-512 machine) differ from the C library's in the last place: the update gives the C
+    library's bits, whatever CPU runs it (ALGORITHM.md section 8)."""
+    from minsub_core.weights import _update_weights
+
+    support = np.array([[slot < c for slot in range(4)] for c in counts])
+    got = _update_weights(
+        np.array([float.fromhex(x) for x in w]),
+        np.array([float.fromhex(x) for x in alpha]),
+        support,
+        float.fromhex(eta),
+        3.0,
+    )
+    assert [x.hex() for x in got.tolist()] == expected
+    np.testing.assert_array_max_ulp(got, np.array([float.fromhex(x) for x in stored]), maxulp=1)

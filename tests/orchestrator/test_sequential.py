@@ -230,11 +230,14 @@ def test_max_episodes_at_eval_episodes_decides_as_the_fixed_rule(tmp_path: Path)
 def test_the_committed_campaign_decides_again_as_it_did(tmp_path: Path) -> None:
     """Every updated iteration of results/results.db (stored under the fixed rule, before the
     contest existed) chooses the same learner, weights, alphas, gamma and best-so-far when its
-    stored inputs go through today's `learner_contest` and `plan_update`."""
+    stored inputs go through today's `learner_contest` and `plan_update`. Two weights were
+    stored with numpy's exp and log on an AVX-512 machine, one ulp from the C library's that
+    the update uses on every CPU now (ALGORITHM.md section 8; test_core_weights.py)."""
     copy = tmp_path / "results.db"
     shutil.copy(ROOT / "results" / "results.db", copy)
     engine = make_engine(f"sqlite:///{copy}")
     checked = 0
+    one_ulp_apart = []
     with session_scope(engine) as s:
         for run in s.scalars(select(Run).order_by(Run.id)):
             config = ExperimentConfig.model_validate(run.config)
@@ -253,12 +256,20 @@ def test_the_committed_campaign_decides_again_as_it_did(tmp_path: Path) -> None:
                 params = config.minsub.to_params()
                 plan = plan_update(inputs, config, params, gather_evidence(inputs, config, params))
                 assert plan.chosen.model_id == it.chosen_model_id, (run.name, it.index)
-                assert plan.by_feature(plan.update.w_next) == it.weights_next
+                w_next = plan.by_feature(plan.update.w_next)
+                if w_next != it.weights_next:
+                    one_ulp_apart.append((run.id, it.index))
+                    np.testing.assert_array_max_ulp(
+                        np.array(list(w_next.values())),
+                        np.array([it.weights_next[name] for name in w_next]),
+                        maxulp=1,
+                    )
                 assert plan.by_feature(plan.update.alpha_next) == it.alphas_next
                 assert plan.chosen_dominance.gamma == it.gamma
                 assert plan.best.model_id == it.best_model_id
                 checked += 1
     assert checked >= 100, checked
+    assert one_ulp_apart == [(5, 2), (24, 3)]
 
 
 @pytest.mark.parametrize("final_wins", [True, False])

@@ -78,10 +78,26 @@ def test_pin_warns_when_torch_was_loaded_first(monkeypatch: pytest.MonkeyPatch) 
 
 def test_path_difference_names_the_parts_that_decide_the_bits() -> None:
     here = {"pin": "P", "cpu_capability": "AVX2", "machine": "x86_64", "cpu": "AMD EPYC"}
-    assert numerics.difference(here, here | {"cpu": "Intel Xeon"}) is None
+    assert numerics.difference(here, here | {"cpu": "Intel Xeon", "avx512": "yes"}) is None
     assert numerics.difference(here | {"pin": "native", "cpu_capability": "AVX512"}, here) == (
         "pin native -> P; cpu_capability AVX512 -> AVX2"
     )
     assert numerics.difference(None, here) == (
         "the path was not recorded -> P (AVX2, x86_64, AMD EPYC)"
     )
+
+
+@pytest.mark.parametrize(
+    ("cpuinfo", "expected"),
+    [
+        ({"flags": "fpu sse2 avx2 fma avx512f avx512dq"}, "yes"),
+        ({"flags": "fpu sse2 avx2 fma avx512_vnni"}, "no"),  # a flag that is not AVX-512F
+        ({}, "unknown"),
+    ],
+)
+def test_avx512_is_read_off_the_cpu_flags(
+    monkeypatch: pytest.MonkeyPatch, cpuinfo: dict[str, str], expected: str
+) -> None:
+    monkeypatch.setattr(numerics, "_cpuinfo", lambda: cpuinfo)
+    assert numerics.avx512() == expected
+    assert numerics.path()["avx512"] == expected
