@@ -4,8 +4,9 @@ numpy runs float64 ``exp`` and ``log`` on kernels of its own where the CPU has A
 run-time dispatch) and on the C library's functions elsewhere, and the two round differently
 in the last bit now and then: the w updates of results/results.db were made on an AVX-512
 machine, and 2 of its 122 come out one ulp apart on an AVX2 one (docs/DESIGN-NOTES.md,
-"numpy's exp and log"). CPython's `math` calls the C library's on every CPU. The vectors here
-have K entries (a handful), so the loop costs nothing that matters.
+"numpy's exp and log"). CPython's `math` calls the C library's on every CPU (glibc's build for
+FMA on every CPU with AVX2, which the numeric pin assumes; a run records its C library). The
+vectors here have K entries (a handful), so the loop costs nothing that matters.
 """
 
 from __future__ import annotations

@@ -40,8 +40,8 @@ SWITCH = "MINSUB_NUMERICS"
 """``native`` leaves the libraries their own choice (unpinned); anything else pins."""
 NATIVE = "native"
 COMPARED = ("pin", "cpu_capability", "machine")
-"""The parts of `path()` that decide the bits (the CPU's model name and whether it has AVX-512
-are recorded, not compared)."""
+"""The parts of `path()` that decide the bits (the CPU's model name, whether it has AVX-512 and
+the C library are recorded, not compared)."""
 
 
 def pinned() -> bool:
@@ -106,10 +106,17 @@ def avx512() -> str:
     return "yes" if "avx512f" in flags.split() else "no"
 
 
+def libc() -> str:
+    """The C library and its version, ``glibc 2.36``, or ``unknown``: the MinSub update's exp and
+    log are its functions (`minsub_core._libm`)."""
+    name, version = platform.libc_ver()
+    return f"{name} {version}" if name else "unknown"
+
+
 def path() -> dict[str, str]:
     """The numeric code path of this process: the pin, the CPU capability torch dispatches to,
-    the machine's architecture, the CPU's model and whether it has AVX-512 (`avx512`). Loads
-    torch (after the pin)."""
+    the machine's architecture, the CPU's model, whether it has AVX-512 (`avx512`) and the C
+    library (`libc`). Loads torch (after the pin)."""
     pin()
     import torch
 
@@ -119,6 +126,7 @@ def path() -> dict[str, str]:
         "machine": platform.machine(),
         "cpu": cpu_model(),
         "avx512": avx512(),
+        "libc": libc(),
     }
 
 

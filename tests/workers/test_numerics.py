@@ -78,7 +78,8 @@ def test_pin_warns_when_torch_was_loaded_first(monkeypatch: pytest.MonkeyPatch) 
 
 def test_path_difference_names_the_parts_that_decide_the_bits() -> None:
     here = {"pin": "P", "cpu_capability": "AVX2", "machine": "x86_64", "cpu": "AMD EPYC"}
-    assert numerics.difference(here, here | {"cpu": "Intel Xeon", "avx512": "yes"}) is None
+    elsewhere = {"cpu": "Intel Xeon", "avx512": "yes", "libc": "glibc 2.39"}
+    assert numerics.difference(here, here | elsewhere) is None
     assert numerics.difference(here | {"pin": "native", "cpu_capability": "AVX512"}, here) == (
         "pin native -> P; cpu_capability AVX512 -> AVX2"
     )
@@ -101,3 +102,13 @@ def test_avx512_is_read_off_the_cpu_flags(
     monkeypatch.setattr(numerics, "_cpuinfo", lambda: cpuinfo)
     assert numerics.avx512() == expected
     assert numerics.path()["avx512"] == expected
+
+
+@pytest.mark.parametrize(
+    ("found", "expected"), [(("glibc", "2.36"), "glibc 2.36"), (("", ""), "unknown")]
+)
+def test_the_path_records_the_c_library(
+    monkeypatch: pytest.MonkeyPatch, found: tuple[str, str], expected: str
+) -> None:
+    monkeypatch.setattr(numerics.platform, "libc_ver", lambda: found)
+    assert numerics.path()["libc"] == expected
