@@ -12,6 +12,7 @@ vectors here have K entries (a handful), so the loop costs nothing that matters.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,12 +32,16 @@ def _log(t: float) -> float:
     return -math.inf if t == 0.0 else math.nan
 
 
+def _each(f: Callable[[float], float], x: FloatArray) -> FloatArray:
+    return np.array([f(t) for t in x.ravel().tolist()], dtype=np.float64).reshape(x.shape)
+
+
 def exp(x: FloatArray) -> FloatArray:
     """``np.exp(x)`` for float64 ``x`` of any shape, through the C library on every CPU."""
-    return np.array([_exp(t) for t in x.ravel().tolist()], dtype=np.float64).reshape(x.shape)
+    return _each(_exp, x)
 
 
 def log(x: FloatArray) -> FloatArray:
     """``np.log(x)`` for float64 ``x`` of any shape, through the C library on every CPU
     (0 gives -inf and a negative number nan, as numpy's)."""
-    return np.array([_log(t) for t in x.ravel().tolist()], dtype=np.float64).reshape(x.shape)
+    return _each(_log, x)
