@@ -248,7 +248,13 @@ class OutcomeWriter:
                 except Exception as err:  # one of them: find it, keeping the others
                     if _database_error(err):
                         raise
+                    failed_before = len(errors)
                     one_by_one([(t.job, t.outcome) for t in trained])
+                    if len(errors) == failed_before:  # no outcome's fault: the batched path's
+                        self.log.warning(
+                            "storing %d outcomes in one batch failed (%r), each alone did not",
+                            len(trained), err,
+                        )  # fmt: skip
         self.features.remember(normalised)  # committed: `normalised` need not read them back
         return StoredOutcomes(states, errors[0] if errors else None)
 
@@ -433,7 +439,10 @@ def _store_new_models(
     connection = session.connection()
     before = connection.scalar(_LAST_MODEL) or 0  # models.job_id has no index
     connection.execute(_NEW_MODEL, values)
-    found = connection.execute(_MODELS_MADE, {"after": before, "jobs": job_ids}).tuples().all()
+    found = [
+        (job_id, model_id)
+        for job_id, model_id in connection.execute(_MODELS_MADE, {"after": before, "jobs": job_ids})
+    ]  # not `.tuples()`: deprecated in SQLAlchemy 2.1, and its warning costs more than the rows
     made: dict[int | None, int] = dict(found)
     if len(found) != len(trained) or len(made) != len(trained):
         raise repo.StoredStateError(f"jobs {sorted(job_ids)} made {len(found)} models")

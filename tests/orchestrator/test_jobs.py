@@ -286,6 +286,27 @@ def test_a_wait_s_new_models_are_stored_in_statements_for_them_all(tmp_path: Pat
             assert table.cost_columns(("time",))[:, 0].tolist() == [c["time"] for c in scripted]
 
 
+def test_a_broken_batched_store_falls_back_to_one_by_one_and_says_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A fault of the batched path that no outcome causes (here any error of
+    `_store_new_models`) leaves no job unsettled: each outcome is stored alone, and a warning
+    says the batch failed, since every wait then pays the slow path."""
+
+    def broken(*_: Any) -> Any:
+        raise TypeError("the batched path broke")
+
+    monkeypatch.setattr(outcomes_module, "_store_new_models", broken)
+    config = tiny_config(iterations=1, candidates=3)
+    url, _, _ = _drive(tmp_path, config)
+    with session_scope(make_engine(url)) as session:
+        trained = session.scalars(select(Job).where(Job.kind.in_(["pool_init", "candidate"])))
+        assert {job.state for job in trained} == {JobState.DONE}
+        assert session.scalars(select(Run)).one().state == RunState.DONE
+    batches = [r.getMessage() for r in caplog.records if "in one batch failed" in r.getMessage()]
+    assert batches and all("the batched path broke" in m for m in batches)
+
+
 @pytest.mark.parametrize("where", ["inside a savepoint", "at the commit"])
 def test_a_database_error_stores_none_of_the_wait_and_remembers_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str
