@@ -1,0 +1,65 @@
+"""results/carry.py: the artifacts an unfinished run needs, carried to an empty storage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select, update
+
+from db.engine import make_engine, session_scope
+from db.models import Job, Model
+from db.schema import upgrade
+from db.states import JobKind, JobState
+from orchestrator.artifacts import ArtifactDamagedError, read_artifact
+from orchestrator.coordinator import Coordinator, create_run
+from results import carry
+from tests.orchestrator.scripted import ScriptedDispatcher
+from tests.orchestrator.test_tracking import costs, report_costs
+from tests.support import tiny_config
+
+
+def test_save_and_restore_carry_exactly_what_the_jobs_not_done_need(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    engine = make_engine(url)
+    upgrade(engine)
+    run_id = create_run(engine, tiny_config(iterations=1, candidates=2))
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=2)
+    Coordinator(
+        engine, run_id, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    ).drive()
+    with session_scope(engine) as session:
+        # As if the run stopped before one candidate's report ran.
+        report = session.scalars(
+            select(Job).where(Job.kind == JobKind.REPORT, Job.iteration >= 0).limit(1)
+        ).one()
+        parent = report.spec["parent_model_id"]
+        session.execute(update(Job).where(Job.id == report.id).values(state=JobState.PENDING))
+        models = {m.id: (m.artifact_hash, Path(m.artifact_path)) for m in session.scalars(
+            select(Model).where(Model.run_id == run_id)
+        )}  # fmt: skip
+    digest, path = models[parent]
+    folder = tmp_path / "carry"
+    (folder / f"run-{run_id}" / "models").mkdir(parents=True)
+    stale = folder / f"run-{run_id}" / "models" / "0000.zip"
+    stale.write_bytes(b"needed no longer")
+    saved, left_out = carry.save(url, run_id, folder)
+    assert ([p.name for p in saved], left_out) == ([f"{digest}.zip"], [])
+    assert sorted(p.name for p in (folder / f"run-{run_id}" / "models").iterdir()) == [
+        f"{digest}.zip"
+    ]
+    # A fresh machine: the storage is empty; restore puts back the one artifact, checked.
+    for _, other in models.values():
+        other.unlink(missing_ok=True)
+    assert carry.restore(url, run_id, folder) == [path]
+    read_artifact(path, digest)
+    assert [p for _, p in models.values() if p.exists()] == [path]
+    # A damaged carried artifact is refused, not restored.
+    path.unlink()
+    carried = folder / f"run-{run_id}" / "models" / f"{digest}.zip"
+    carried.write_bytes(carried.read_bytes()[:100])
+    with pytest.raises(ArtifactDamagedError):
+        carry.restore(url, run_id, folder)
+    assert not path.exists()
+    # Saving where the needed artifact is gone leaves it out, with the reason.
+    assert carry.save(url, run_id, tmp_path / "again") == ([], [f"artifact {path} is missing"])
