@@ -8,7 +8,10 @@ Every step is one `minsub-orch` run in one database (`DIR/results.db`, artifacts
 `DIR/storage`), named after the step. Running this again skips the steps whose run is done and
 `resume`s the ones that exist (an interrupted campaign loses only the trainings in flight), so a
 campaign of many hours goes on across sessions: the product's own promise, used for its result.
-The script only reads the database; the runs write it.
+The script only reads the database; the runs write it. `--carry FOLDER` puts back, before a
+run resumes, the artifacts `results/carry.py save` carried for it from a machine whose storage
+did not outlive its session (each checked against its hash); what is not carried, the resume
+trains again.
 
 Every step is BipedalWalker-v3 with the BipedalWalkerHardcore-v3 zero-shot evaluation, 20
 held-out report episodes per iteration and 100 for each result. The steps of either campaign:
@@ -96,6 +99,8 @@ class Step:
 @dataclass
 class Campaign:
     dir: Path
+    carry: Path | None = None
+    """where `results/carry.py save` left the artifacts of unfinished runs, if anywhere"""
     engine: sa.Engine = field(init=False)
 
     def __post_init__(self) -> None:
@@ -381,7 +386,9 @@ def second_steps() -> list[Step]:
             Step(f"bc-experts/seed={seed}", 1, _cloned(seed, "experts"), (f"experts/seed={seed}",))
         )
     out.append(Step("td3/seed=0", 2, lambda _c: {**COMMON, "preset": "td3", "seed": 0}))
-    out.append(Step("td3-plain/seed=0", 1, _td3_chain(0), ("td3/seed=0",)))
+    # Two workers for a chain of one training at a time: its held-out reports run beside it,
+    # not all at the end (and a stop leaves only the last checkpoint's artifact to carry).
+    out.append(Step("td3-plain/seed=0", 2, _td3_chain(0), ("td3/seed=0",)))
     for seed in (3, 4):  # the decomposition's last two seeds, where the time allows
         source = (f"minsub/seed={seed}",)
         out.append(Step(f"final-weights/seed={seed}", 1, _final_weights(seed), source))
@@ -397,6 +404,16 @@ def _command(c: Campaign, step: Step) -> list[str]:
     common = ["--workers", str(step.workers), "--db", str(c.db), "--storage", storage]
     found = c.run(step.name)
     if found is not None:
+        if c.carry is not None:
+            # The project's packages: imported only where a campaign carries. Run as a script,
+            # this file's folder is on the path, not the repository root.
+            try:
+                from results.carry import restore
+            except ModuleNotFoundError:
+                from carry import restore  # type: ignore[no-redef]
+
+            for path in restore(f"sqlite:///{c.db}", found[0], c.carry):
+                print(f"{step.name}: restored {path.name}")
         return ["minsub-orch", "resume", str(found[0]), *common]
     config = {"name": step.name, **step.config(c)}
     path = c.dir / "configs" / f"{step.name.replace('/', '_')}.toml"
@@ -449,13 +466,16 @@ def main() -> None:
     parser.add_argument("--slots", type=int, default=2, help="trainings in flight, in all")
     parser.add_argument("--plan", action="store_true", help="print the steps and stop")
     parser.add_argument(
+        "--carry", type=Path, help="artifacts carried for unfinished runs (results/carry.py)"
+    )
+    parser.add_argument(
         "--campaign",
         choices=sorted(PLANS),
         default="second",
         help="which campaign's steps: `second` (issue 26), or `first` (results/results.db)",
     )
     args = parser.parse_args()
-    c = Campaign(args.dir)
+    c = Campaign(args.dir, args.carry)
     plan = PLANS[args.campaign]()
     if args.plan:
         for step in plan:

@@ -8,19 +8,20 @@ import pytest
 from sqlalchemy import select, update
 
 from db.engine import make_engine, session_scope
-from db.models import Job, Model
+from db.models import Job, Model, Run
 from db.schema import upgrade
 from db.states import JobKind, JobState
 from orchestrator.artifacts import ArtifactDamagedError, read_artifact
 from orchestrator.coordinator import Coordinator, create_run
-from results import carry
+from results import campaign, carry
 from tests.orchestrator.scripted import ScriptedDispatcher
 from tests.orchestrator.test_tracking import costs, report_costs
 from tests.support import tiny_config
 
 
 def test_save_and_restore_carry_exactly_what_the_jobs_not_done_need(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    url = f"sqlite:///{tmp_path / 'campaign' / 'results.db'}"
+    (tmp_path / "campaign").mkdir()
     engine = make_engine(url)
     upgrade(engine)
     run_id = create_run(engine, tiny_config(iterations=1, candidates=2))
@@ -54,6 +55,14 @@ def test_save_and_restore_carry_exactly_what_the_jobs_not_done_need(tmp_path: Pa
     assert carry.restore(url, run_id, folder) == [path]
     read_artifact(path, digest)
     assert [p for _, p in models.values() if p.exists()] == [path]
+    # The campaign driver restores it before it resumes a step's run.
+    path.unlink()
+    with session_scope(engine) as session:
+        session.execute(update(Run).where(Run.id == run_id).values(name="td3-plain/seed=0"))
+    step = next(s for s in campaign.second_steps() if s.name == "td3-plain/seed=0")
+    driver = campaign.Campaign(tmp_path / "campaign", carry=folder)
+    assert campaign._command(driver, step)[:3] == ["minsub-orch", "resume", str(run_id)]
+    read_artifact(path, digest)
     # A damaged carried artifact is refused, not restored.
     path.unlink()
     carried = folder / f"run-{run_id}" / "models" / f"{digest}.zip"
