@@ -86,7 +86,7 @@ TrackerOption = Annotated[
         callback=_tracker_names,
         help="Also log the run there (repeatable; adds to the config's `trackers`): TensorBoard "
         "under the run's storage folder, MLflow at $MLFLOW_TRACKING_URI (default: "
-        "<storage>/mlflow.db).",
+        "`<storage>/mlflow.db`).",
     ),
 ]
 

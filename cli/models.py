@@ -142,7 +142,7 @@ def export(
         str,
         typer.Option(
             "--format",
-            help="zoo: rl-baselines3-zoo's experiment layout (DIR/<algo>/<env>_1/...); "
+            help="zoo: rl-baselines3-zoo's experiment layout (`DIR/<algo>/<env>_1/...`); "
             "sb3: DIR/model.zip and DIR/vecnormalize.pkl",
         ),
     ] = "zoo",
