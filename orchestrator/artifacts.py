@@ -88,14 +88,20 @@ def written(path: Path) -> Iterator[Path]:
             tmp.unlink()
 
 
+def content_path(folder: Path, digest: str) -> Path:
+    """Where `write_artifact` puts the artifact of hash `digest` under `folder` (a run's
+    storage): `folder/models/<digest>.zip`, resolved."""
+    return (folder / "models" / f"{digest}.zip").resolve()
+
+
 def write_artifact(folder: Path, data: bytes, digest: str) -> Path:
     """Write `data` as `folder/models/<digest>.zip`, whole or not at all (`written`)."""
-    path = folder / "models" / f"{digest}.zip"
+    path = content_path(folder, digest)
     if path.exists():
-        return path.resolve()
+        return path
     with written(path) as tmp:
         tmp.write_bytes(data)
-    return path.resolve()
+    return path
 
 
 class ArtifactDamagedError(FileNotFoundError):
@@ -119,3 +125,20 @@ def read_artifact(path: Path, expected_hash: str) -> bytes:
     if digest != expected_hash:
         raise ArtifactDamagedError(f"artifact {path} does not match its hash {expected_hash[:12]}")
     return data
+
+
+def locate_artifact(recorded: Path, expected_hash: str, folder: Path) -> tuple[bytes, Path]:
+    """The artifact's bytes, their hash checked, and where they are: at `recorded`, or else at
+    its content-addressed path under `folder` (`content_path`), where a storage folder moved or
+    copied to another path has it (another machine, `results/carry.py`). Raises
+    `ArtifactDamagedError` when neither place holds it."""
+    try:
+        return read_artifact(recorded, expected_hash), recorded
+    except ArtifactDamagedError as err:
+        here = content_path(folder, expected_hash)
+        if here == recorded.resolve() or not here.is_file():
+            raise
+        try:
+            return read_artifact(here, expected_hash), here
+        except ArtifactDamagedError:
+            raise ArtifactDamagedError(f"{err}, nor does {here}") from None

@@ -31,7 +31,13 @@ from db import repository as repo
 from db.engine import session_scope
 from db.models import Job, Model, utcnow
 from db.states import REFERENCE_POOL_KINDS, EpisodePurpose, JobKind, JobState, ModelOrigin
-from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
+from orchestrator.artifacts import (
+    ArtifactDamagedError,
+    content_path,
+    locate_artifact,
+    read_artifact,
+    write_artifact,
+)
 from orchestrator.config import ExperimentConfig
 from orchestrator.features import FeatureStore, FloatArray
 from orchestrator.seeding import eval_seeds, report_seeds
@@ -133,27 +139,18 @@ class OutcomeWriter:
 
     def load(self, job_ids: Sequence[int]) -> tuple[list[TrackedJob], list[int]]:
         """The jobs `job_ids`, and the done trainings that made the models they start from or
-        evaluate where the model's artifact is missing or does not match its hash: each of
-        those must train again first, which remakes the same artifact (`store`). Raises
-        `ArtifactDamagedError` for a damaged artifact that no training made (an `sb3`
-        demonstrator's)."""
+        evaluate where the model's artifact is missing or does not match its hash, at its
+        recorded path and in this run's storage (`artifacts.locate_artifact`; found there, the
+        recorded path follows): each of those must train again first, which remakes the same
+        artifact (`store`). Raises `ArtifactDamagedError` for a damaged artifact that no
+        training made (an `sb3` demonstrator's)."""
         remakes = []
         with session_scope(self.engine) as session:
             tracked = [TrackedJob.of(job) for job in repo.jobs_by_id(session, job_ids)]
             parents = {t.spec.parent_model_id for t in tracked} - {None}
             for model in (repo.get_model(session, m) for m in sorted(p for p in parents if p)):
-                try:
-                    read_artifact(Path(model.artifact_path), model.artifact_hash)
-                except ArtifactDamagedError as err:
-                    maker = None if model.job_id is None else repo.get_job(session, model.job_id)
-                    if maker is None or not maker.kind.trains:
-                        raise ArtifactDamagedError(
-                            f"{err}; no training remakes model {model.id}: restore the file, "
-                            "then resume"
-                        ) from None
-                    self.log.warning("%s; job %s trains again to remake it", err, maker.id)
-                    Path(model.artifact_path).unlink(missing_ok=True)
-                    remakes.append(maker.id)
+                if (maker_id := _remake_of(session, model, self.storage, self.log)) is not None:
+                    remakes.append(maker_id)
         return tracked, remakes
 
     def reusable(self, keys: Collection[str]) -> dict[str, int]:
@@ -353,6 +350,31 @@ class OutcomeWriter:
         if self.features.space.scales is not None and not job.kind.held_out:
             self.features.describe(session, model, written)
         lifecycle.settle_job(row, model_id=model.id, reused_job_id=reused_job_id)
+
+
+def _remake_of(session: Session, model: Model, storage: Path, log: logging.Logger) -> int | None:
+    """None when `model`'s artifact is whole at its recorded path or in the run's `storage`
+    (`artifacts.locate_artifact`; found there, the recorded path follows); else the done job
+    that trains again to remake it, whatever is left of it removed. Raises
+    `ArtifactDamagedError` for an artifact that no training made (an `sb3` demonstrator's)."""
+    recorded = Path(model.artifact_path)
+    try:
+        _, found = locate_artifact(recorded, model.artifact_hash, storage)
+    except ArtifactDamagedError as err:
+        maker = None if model.job_id is None else repo.get_job(session, model.job_id)
+        if maker is None or not maker.kind.trains:
+            raise ArtifactDamagedError(
+                f"{err}; no training remakes model {model.id}: restore the file, then resume"
+            ) from None
+        log.warning("%s; job %s trains again to remake it", err, maker.id)
+        # Neither may block the remade artifact's write (`write_artifact` keeps a file there).
+        recorded.unlink(missing_ok=True)
+        content_path(storage, model.artifact_hash).unlink(missing_ok=True)
+        return maker.id
+    if found != recorded:  # the storage folder moved: the recorded path follows
+        log.info("model %s: its artifact is at %s", model.id, found)
+        model.artifact_path = str(found)
+    return None
 
 
 @dataclass(frozen=True)

@@ -412,7 +412,7 @@ def _command(c: Campaign, step: Step) -> list[str]:
             except ModuleNotFoundError:
                 from carry import restore  # type: ignore[no-redef]
 
-            for path in restore(f"sqlite:///{c.db}", found[0], c.carry):
+            for path in restore(found[0], c.carry, c.dir / "storage"):
                 print(f"{step.name}: restored {path.name}")
         return ["minsub-orch", "resume", str(found[0]), *common]
     config = {"name": step.name, **step.config(c)}

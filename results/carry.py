@@ -6,11 +6,12 @@ What a resume cannot do without is small: the models that a job not yet done sta
 evaluates (`spec.parent_model_id`: the next candidate's parent, the models whose reports are
 still to run). Without them the resume trains their chains again (`OutcomeWriter.load`), which
 for the plain TD3 chain is half an hour of one core per model. `save` copies just those,
-each checked against its hash, into a folder that can be committed; `restore` puts them back
-where the database says they live, checked again.
+each checked against its hash, into a folder that can be committed; `restore` puts them, checked
+again, into the run's folder of the storage the resume is given, where the resume finds them by
+their hash (a storage folder at another path than the database's records is looked up so).
 
     python -m results.carry save --db DB --run N --to results/carry
-    python -m results.carry restore --db DB --run N --from results/carry
+    python -m results.carry restore --run N --from results/carry --storage STORAGE
 
 `save` removes from `--to` the run's artifacts that are no longer needed.
 """
@@ -18,7 +19,6 @@ where the database says they live, checked again.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
@@ -66,36 +66,38 @@ def save(url: str, run_id: int, folder: Path) -> tuple[list[Path], list[str]]:
     return written, left_out
 
 
-def restore(url: str, run_id: int, folder: Path) -> list[Path]:
-    """Put the run's carried artifacts in `folder/run-<id>/models/` back at the paths the
-    database stores, each checked against its hash; a needed one missing from `folder` is left
-    to the resume, which trains it again. Returns the paths restored."""
-    with session_scope(make_engine(url)) as session:
-        needed = needed_models(session, run_id)
+def restore(run_id: int, folder: Path, storage: Path) -> list[Path]:
+    """Put run `run_id`'s artifacts carried in `folder` into the run's folder of `storage`
+    (the `--storage` of the resume), each checked against the hash its name says; the resume
+    finds them there by hash (`OutcomeWriter.load`). One there already is kept. Returns the
+    paths written."""
     out = []
-    for digest, path in needed.items():
-        carried = folder / f"run-{run_id}" / "models" / f"{digest}.zip"
-        if not carried.exists() or path.exists():
+    for carried in sorted((folder / f"run-{run_id}" / "models").glob("*.zip")):
+        target = storage / f"run-{run_id}" / "models" / carried.name
+        if target.exists():
             continue
-        read_artifact(carried, digest)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(carried, path)
-        out.append(path)
+        out.append(
+            write_artifact(target.parent.parent, read_artifact(carried, carried.stem), carried.stem)
+        )
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=["save", "restore"])
-    parser.add_argument("--db", type=Path, required=True, help="the run's SQLite database")
+    parser.add_argument("--db", type=Path, help="the run's SQLite database (save)")
+    parser.add_argument("--storage", type=Path, help="the resume's storage folder (restore)")
     parser.add_argument("--run", type=int, required=True)
     parser.add_argument("--to", "--from", dest="folder", type=Path, required=True)
     args = parser.parse_args()
-    url = f"sqlite:///{args.db}"
     if args.action == "restore":
-        paths = restore(url, args.run, args.folder)
+        if args.storage is None:
+            parser.error("restore needs --storage")
+        paths = restore(args.run, args.folder, args.storage)
     else:
-        paths, left_out = save(url, args.run, args.folder)
+        if args.db is None:
+            parser.error("save needs --db")
+        paths, left_out = save(f"sqlite:///{args.db}", args.run, args.folder)
         for reason in left_out:
             print(f"not carried: {reason}", file=sys.stderr)
     for path in paths:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -39,7 +40,7 @@ def test_save_and_restore_carry_exactly_what_the_jobs_not_done_need(tmp_path: Pa
         models = {m.id: (m.artifact_hash, Path(m.artifact_path)) for m in session.scalars(
             select(Model).where(Model.run_id == run_id)
         )}  # fmt: skip
-    digest, path = models[parent]
+    digest, _ = models[parent]
     folder = tmp_path / "carry"
     (folder / f"run-{run_id}" / "models").mkdir(parents=True)
     stale = folder / f"run-{run_id}" / "models" / "0000.zip"
@@ -49,26 +50,39 @@ def test_save_and_restore_carry_exactly_what_the_jobs_not_done_need(tmp_path: Pa
     assert sorted(p.name for p in (folder / f"run-{run_id}" / "models").iterdir()) == [
         f"{digest}.zip"
     ]
-    # A fresh machine: the storage is empty; restore puts back the one artifact, checked.
-    for _, other in models.values():
-        other.unlink(missing_ok=True)
-    assert carry.restore(url, run_id, folder) == [path]
-    read_artifact(path, digest)
-    assert [p for _, p in models.values() if p.exists()] == [path]
-    # The campaign driver restores it before it resumes a step's run.
-    path.unlink()
+    # A fresh machine: the old storage is gone; restore puts the one artifact, checked, into
+    # the new storage, where the resume finds it by hash: the report runs, nothing trains.
+    shutil.rmtree(tmp_path / "storage")
+    fresh = tmp_path / "fresh"
+    restored = (fresh / f"run-{run_id}" / "models" / f"{digest}.zip").resolve()
+    assert carry.restore(run_id, folder, fresh) == [restored]
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=2)
+    Coordinator(
+        engine, run_id, storage_root=fresh, dispatcher=dispatcher, poll_interval=0
+    ).jobs.run([report.id])
+    assert [s.key for s in dispatcher.submissions] == [report.id]
+    with session_scope(engine) as session:
+        assert session.get(Job, report.id).state == JobState.DONE  # type: ignore[union-attr]
+        assert session.get(Model, parent).artifact_path == str(restored)  # type: ignore[union-attr]
+    # The campaign driver restores it into its storage before it resumes a step's run.
     with session_scope(engine) as session:
         session.execute(update(Run).where(Run.id == run_id).values(name="td3-plain/seed=0"))
     step = next(s for s in campaign.second_steps() if s.name == "td3-plain/seed=0")
     driver = campaign.Campaign(tmp_path / "campaign", carry=folder)
     assert campaign._command(driver, step)[:3] == ["minsub-orch", "resume", str(run_id)]
-    read_artifact(path, digest)
+    in_campaign = tmp_path / "campaign" / "storage" / f"run-{run_id}" / "models" / f"{digest}.zip"
+    read_artifact(in_campaign, digest)
     # A damaged carried artifact is refused, not restored.
-    path.unlink()
     carried = folder / f"run-{run_id}" / "models" / f"{digest}.zip"
     carried.write_bytes(carried.read_bytes()[:100])
     with pytest.raises(ArtifactDamagedError):
-        carry.restore(url, run_id, folder)
-    assert not path.exists()
+        carry.restore(run_id, folder, tmp_path / "other")
+    assert not (tmp_path / "other" / f"run-{run_id}" / "models" / carried.name).exists()
     # Saving where the needed artifact is gone leaves it out, with the reason.
-    assert carry.save(url, run_id, tmp_path / "again") == ([], [f"artifact {path} is missing"])
+    restored.unlink()
+    with session_scope(engine) as session:
+        session.execute(update(Job).where(Job.id == report.id).values(state=JobState.PENDING))
+    assert carry.save(url, run_id, tmp_path / "again") == (
+        [],
+        [f"artifact {restored} is missing"],
+    )

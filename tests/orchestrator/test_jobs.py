@@ -20,6 +20,7 @@ from orchestrator import failpoints
 from orchestrator import features as features_module
 from orchestrator import jobs as jobs_module
 from orchestrator import outcomes as outcomes_module
+from orchestrator.artifacts import read_artifact
 from orchestrator.config import ExperimentConfig
 from orchestrator.coordinator import Coordinator, create_run
 from orchestrator.features import FeatureStore
@@ -146,6 +147,48 @@ def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) ->
             model = session.get(Model, model_id)
             assert model is not None and model.artifact_hash == digest
             assert Path(model.artifact_path).is_file()
+
+
+def test_a_moved_storage_folder_is_found_by_hash_and_nothing_trains_again(
+    tmp_path: Path,
+) -> None:
+    """The run's storage moved to another path (another machine, a carried copy): the models
+    its jobs need are found at their content-addressed paths there, checked against their hash,
+    and their stored paths follow; nothing trains again. One damaged there is remade."""
+    config = tiny_config(iterations=3, candidates=2)
+    url, _, _ = _drive(tmp_path, config)
+    engine = make_engine(url)
+    with session_scope(engine) as session:
+        its = {i.index: i for i in session.scalars(select(Iteration).where(Iteration.run_id == 1))}
+        needing = session.scalars(
+            select(Job).where(Job.kind == JobKind.CANDIDATE, Job.iteration == 2)
+        ).first()
+        assert needing is not None
+        parent = session.get(Model, its[2].parent_model_id)
+        assert parent is not None and parent.job_id is not None
+        digest, maker = parent.artifact_hash, parent.job_id
+    (tmp_path / "storage").rename(tmp_path / "moved")
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, 1, storage_root=tmp_path / "moved", dispatcher=dispatcher, poll_interval=0
+    )
+    coordinator.jobs.run([needing.id])  # done: it is trained again, as a remake of its model
+    assert [s.key for s in dispatcher.submissions] == [needing.id]  # its parent: not remade
+    moved = (tmp_path / "moved" / "run-1" / "models" / f"{digest}.zip").resolve()
+    with session_scope(engine) as session:
+        stored = session.get(Model, parent.id)
+        assert stored is not None and stored.artifact_path == str(moved)
+    # Damaged at the new place too: remade, as a missing artifact is.
+    moved.write_bytes(moved.read_bytes()[:100])
+    with session_scope(engine) as session:
+        session.execute(update(Model).where(Model.id == parent.id).values(artifact_path="/gone"))
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, 1, storage_root=tmp_path / "moved", dispatcher=dispatcher, poll_interval=0
+    )
+    coordinator.jobs.run([needing.id])
+    assert [s.key for s in dispatcher.submissions] == [maker, needing.id]
+    read_artifact(moved, digest)
 
 
 class SecondCandidateWithoutAModel(ScriptedDispatcher):
