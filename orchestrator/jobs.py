@@ -230,11 +230,14 @@ class JobRunner:
         new = [j for j in (*job_ids, *background) if j not in self._held]
         tracked, remakes = self.writer.load(new) if new else ([], [])
         # A remake may start from a damaged artifact too: the deepest of the chain trains first.
+        # One needed both directly and by a deeper remake moves down to the deeper level, so
+        # that it is settled before the remake that starts from its model is submitted.
         chain: list[tuple[list[TrackedJob], list[int]]] = []
         while remakes:
             loaded, deeper = self.writer.load(remakes)
             chain.append((loaded, remakes))
-            remakes = [j for j in deeper if all(j not in ids for _, ids in chain)]
+            chain = [(jobs, [j for j in ids if j not in deeper]) for jobs, ids in chain]
+            remakes = deeper
         for loaded, ids in reversed(chain):
             self._hold(loaded, ids, background=False)
             self._until_settled(set(ids))

@@ -110,10 +110,15 @@ def test_episode_arrays_and_descriptions_are_those_the_episode_rows_give(
     assert len(reads) < len(parents) / 2
 
 
-def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) -> None:
+@pytest.mark.parametrize("also_deep", [False, True], ids=["chain", "chain-and-its-root"])
+def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(
+    tmp_path: Path, also_deep: bool
+) -> None:
     """Iteration 2's candidates start from iteration 1's chosen model, which started from
     iteration 0's; with both artifacts gone, the runner trains iteration 0's maker again, then
-    iteration 1's, then the job that needs them: each remakes the same artifact."""
+    iteration 1's, then the job that needs them: each remakes the same artifact. So too when
+    another job needs iteration 0's model directly (a resumed run's held-out report of it): its
+    maker is not submitted beside the remake that starts from its model."""
     config = tiny_config(iterations=3, candidates=2)
     assert config.warm_start
     url, _, _ = _drive(tmp_path, config)
@@ -127,16 +132,23 @@ def test_a_chain_of_damaged_artifacts_is_remade_deepest_first(tmp_path: Path) ->
             select(Job).where(Job.kind == JobKind.CANDIDATE, Job.iteration == 2)
         ).first()
         assert needing is not None
+        needing_deep = session.scalars(
+            select(Job).where(
+                Job.kind == JobKind.CANDIDATE, Job.iteration == 1, Job.id != shallow.job_id
+            )
+        ).first()
+        assert needing_deep is not None and needing_deep.spec["parent_model_id"] == deep.id
         attempts = {j.id: j.attempts for j in session.scalars(select(Job))}
         made = {m.id: (m.artifact_path, m.artifact_hash) for m in (deep, shallow)}
-        order = [deep.job_id, shallow.job_id, needing.id]
+        needed = [needing.id, needing_deep.id] if also_deep else [needing.id]
+        order = [deep.job_id, shallow.job_id, *needed]
     for path, _ in made.values():
         Path(path).unlink()
     dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
     coordinator = Coordinator(
         engine, 1, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
     )
-    coordinator.jobs.run([needing.id])  # done: it is trained again too, as a remake
+    coordinator.jobs.run(needed)  # done: trained again too, as remakes
     assert [s.key for s in dispatcher.submissions] == order
     with session_scope(engine) as session:
         for job_id in order:
