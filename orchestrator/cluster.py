@@ -28,7 +28,8 @@ TOKEN_HOW = (
 
 class RayLostError(ConnectionError):
     """The coordinator's own Ray node (its raylet) died: no task can run or report until a new
-    Ray starts, so the run is interrupted, not failed, and no job attempt is spent on it."""
+    Ray starts, so the run is interrupted, not failed: no failure is recorded (the attempts in
+    flight stay counted, as after Ctrl-C)."""
 
 
 def check_address(address: str, *, timeout: float = 3.0) -> None:
