@@ -28,7 +28,13 @@ from sqlalchemy.orm import Session
 from db.engine import make_engine, session_scope
 from db.models import Job, Model
 from db.states import JobState
-from orchestrator.artifacts import ArtifactDamagedError, read_artifact, write_artifact
+from orchestrator.artifacts import (
+    ArtifactDamagedError,
+    content_path,
+    read_artifact,
+    run_folder,
+    write_artifact,
+)
 
 
 def needed_models(session: Session, run_id: int) -> dict[str, Path]:
@@ -51,7 +57,7 @@ def save(url: str, run_id: int, folder: Path) -> tuple[list[Path], list[str]]:
     trains it again)."""
     with session_scope(make_engine(url)) as session:
         needed = needed_models(session, run_id)
-    target = folder / f"run-{run_id}"
+    target = run_folder(folder, run_id)
     written, left_out = [], []
     for digest, path in needed.items():
         try:
@@ -71,14 +77,11 @@ def restore(run_id: int, folder: Path, storage: Path) -> list[Path]:
     (the `--storage` of the resume), each checked against the hash its name says; the resume
     finds them there by hash (`OutcomeWriter.load`). One there already is kept. Returns the
     paths written."""
-    out = []
-    for carried in sorted((folder / f"run-{run_id}" / "models").glob("*.zip")):
-        target = storage / f"run-{run_id}" / "models" / carried.name
-        if target.exists():
-            continue
-        out.append(
-            write_artifact(target.parent.parent, read_artifact(carried, carried.stem), carried.stem)
-        )
+    out, target = [], run_folder(storage, run_id)
+    for carried in sorted((run_folder(folder, run_id) / "models").glob("*.zip")):
+        digest = carried.stem
+        if not content_path(target, digest).exists():
+            out.append(write_artifact(target, read_artifact(carried, digest), digest))
     return out
 
 
