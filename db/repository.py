@@ -695,3 +695,12 @@ def done_candidates(session: Session, run_id: int) -> list[DoneCandidate]:
         DoneCandidate(iteration, slot, features, ret, bool(chosen))
         for iteration, slot, features, ret, chosen in session.execute(query)
     ]
+
+
+def artifact_paths(session: Session, artifact_hash: str) -> list[str]:
+    """Every path the database records for the artifact of this content hash, one per model
+    stored with it in any run (the same training reused, or remade), oldest model first."""
+    stored = session.scalars(
+        select(Model.artifact_path).where(Model.artifact_hash == artifact_hash).order_by(Model.id)
+    )
+    return list(dict.fromkeys(stored))

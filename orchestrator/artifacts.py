@@ -7,7 +7,7 @@ as a resumed coordinator may, is harmless.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -142,3 +142,16 @@ def locate_artifact(recorded: Path, expected_hash: str, folder: Path) -> tuple[b
             return read_artifact(here, expected_hash), here
         except ArtifactDamagedError:
             raise ArtifactDamagedError(f"{err}, nor does {here}") from None
+
+
+def read_any_artifact(paths: Iterable[Path], expected_hash: str) -> bytes:
+    """The artifact's bytes, their hash checked, from the first of `paths` that holds it whole:
+    the copies of one artifact that several runs stored, each in its own folder, any of which
+    will do. Raises `ArtifactDamagedError` naming each path when none does."""
+    errors = []
+    for path in dict.fromkeys(paths):
+        try:
+            return read_artifact(path, expected_hash)
+        except ArtifactDamagedError as err:
+            errors.append(str(err))
+    raise ArtifactDamagedError("; ".join(errors) or f"no copy of artifact {expected_hash[:12]}")

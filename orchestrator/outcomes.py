@@ -35,6 +35,7 @@ from orchestrator.artifacts import (
     ArtifactDamagedError,
     content_path,
     locate_artifact,
+    read_any_artifact,
     read_artifact,
     write_artifact,
 )
@@ -192,9 +193,13 @@ class OutcomeWriter:
                 repo.add_episodes(session, [{**row, "purpose": job.purpose} for row in copies])
                 self._settle(session, row, job, target, reused_job_id=done.id)
             else:
+                # Any stored copy of the same bytes will do: the first done job's run may be
+                # gone from this storage while a later run that reused it is not.
+                stored = [model_done.artifact_path]
+                stored += repo.artifact_paths(session, model_done.artifact_hash)
                 try:
-                    data = read_artifact(Path(model_done.artifact_path), model_done.artifact_hash)
-                except ArtifactDamagedError as err:  # gone, or no longer matching its hash
+                    data = read_any_artifact(map(Path, stored), model_done.artifact_hash)
+                except ArtifactDamagedError as err:  # every copy gone, or no longer its hash
                     self.log.warning("job %s trains: its earlier artifact: %s", job.job_id, err)
                     return False
                 path = write_artifact(self.storage, data, model_done.artifact_hash)

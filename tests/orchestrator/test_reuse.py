@@ -174,3 +174,26 @@ def test_reuse_off_or_a_lost_or_damaged_artifact_trains_again(db_url: str, tmp_p
     )
     assert all(j.reused_job_id is not None for k, j in jobs.items() if JobKind(k[0]).held_out)
     assert final_state(db_url, third) == final_state(db_url, first)
+
+
+def test_a_reused_training_takes_any_stored_copy_of_its_artifact(
+    db_url: str, tmp_path: Path
+) -> None:
+    """The first done job of a key is the one reused, but its run's folder may be gone (a new
+    machine keeps only a later run's storage): a later run's copy of the same bytes will do."""
+    config = tiny_config(iterations=1)
+    first, _ = drive_inline(db_url, config, tmp_path / "storage")
+    second, _ = drive_inline(db_url, config, tmp_path / "storage")
+    assert any((tmp_path / "storage" / f"run-{second}" / "models").iterdir())  # its own copies
+    for artifact in (tmp_path / "storage" / f"run-{first}" / "models").iterdir():
+        artifact.unlink()
+    again = InlineDispatcher()
+    third, state = drive_inline(db_url, config, tmp_path / "storage", again)
+    assert state == "done"
+    assert again.executions == []
+    firsts, thirds = jobs_of(db_url, first), jobs_of(db_url, third)
+    assert all(job.reused_job_id == firsts[key].id for key, job in thirds.items())
+    assert final_state(db_url, third) == final_state(db_url, first)
+    with session_scope(make_engine(db_url)) as s:
+        models = list(s.scalars(select(Model).where(Model.run_id == third)))
+        assert models and all(Path(m.artifact_path).is_file() for m in models)
