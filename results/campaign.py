@@ -47,7 +47,8 @@ frozen and final-weights for seeds 0..2, then experts; `bc/seed=N` (N = 0..4) an
 clone added, stopped after one 2,048-step candidate (its trainings and R's reports are the
 source run's, reused: it adds the clone's report episodes); `td3/seed=0`, the td3 preset, and
 `td3-plain/seed=0`, plain TD3 on that run's TD3 steps in checkpoints of its 100,000-step candidate
-(each continuing the last with a fresh replay buffer, as MinSub's TD3 iterations do); last,
+(each continuing the last with a fresh replay buffer, as MinSub's TD3 iterations do), every
+checkpoint on 100 report episodes as `ppo`'s; last,
 frozen and final-weights for seeds 3 and 4.
 
 Steps run in list order; a step starts when the runs it needs are done and enough of the
@@ -314,6 +315,7 @@ def _td3_chain(seed: int) -> Callable[[Campaign], Table]:
             rollout=1,
             checkpoint=TD3_CHECKPOINT,
             preset="td3",
+            report_episodes=100,
         )
 
     return config

@@ -194,3 +194,27 @@ def test_the_docs_hold_every_row_of_the_second_campaigns_tables(second: dict) ->
         f"{minsub['0']['return']:.1f} and {minsub['1']['return']:.1f}"
     )
     assert quoted in readme and f"(return {final['2']['return']:.1f})" in readme
+
+
+def test_the_docs_quote_plain_td3_against_the_td3_preset(second: dict) -> None:
+    """One seed each: the difference, its three forms of plain TD3 (the rule's pick, the last
+    checkpoint, the best by selection return), each on its 100 report episodes, as the docs say."""
+    results = " ".join((REPO / "docs" / "RESULTS.md").read_text().split())
+    readme = " ".join((REPO / "README.md").read_text().split())
+    pairs = second["td3_against_plain_td3"]
+    for pair in pairs.values():
+        for env in ("BipedalWalker-v3", "BipedalWalkerHardcore-v3"):
+            assert pair[env]["n"] == 1 and pair[env]["seeds"] == [0]
+    pick = pairs["td3-plain"]
+    walker, hardcore = pick["BipedalWalker-v3"]["mean"], pick["BipedalWalkerHardcore-v3"]["mean"]
+    assert f"+{walker:.1f}** on BipedalWalker-v3 and +{hardcore:.1f}" in results
+    assert f"+{walker:.1f} for MinSub" in readme
+    last = pairs["td3-plain-last"]
+    assert f"+{last['BipedalWalker-v3']['mean']:.1f} and +" in results
+    arms = second["arms"]
+    for arm in ("td3-plain", "td3-plain-last", "td3-plain-best-return"):
+        assert arms[arm]["per_seed"]["0"]["report_episodes"] == 100
+    plain, stands = arms["td3-plain"]["per_seed"]["0"], arms["td3-plain-last"]["per_seed"]["0"]
+    assert plain["model_id"] == arms["td3-plain-best-return"]["per_seed"]["0"]["model_id"]
+    assert f"returns {plain['return']:.1f}" in readme and f"({stands['return']:.1f})" in readme
+    assert f"return {plain['return']:.1f} ({plain['return_ci95'][0]:.1f} to" in results
