@@ -141,8 +141,9 @@ class OutcomeWriter:
     def load(self, job_ids: Sequence[int]) -> tuple[list[TrackedJob], list[int]]:
         """The jobs `job_ids`, and the done trainings that made the models they start from or
         evaluate where the model's artifact is missing or does not match its hash, at its
-        recorded path and in this run's storage (`artifacts.locate_artifact`; found there, the
-        recorded path follows): each of those must train again first, which remakes the same
+        recorded path, in this run's storage (`artifacts.locate_artifact`) and in every other
+        stored copy of it (copied into this run's storage; found anywhere, the recorded path
+        follows): each of those must train again first, which remakes the same
         artifact (`store`). Raises `ArtifactDamagedError` for a damaged artifact that no
         training made (an `sb3` demonstrator's)."""
         remakes = []
@@ -359,13 +360,18 @@ class OutcomeWriter:
 
 def _remake_of(session: Session, model: Model, storage: Path, log: logging.Logger) -> int | None:
     """None when `model`'s artifact is whole at its recorded path or in the run's `storage`
-    (`artifacts.locate_artifact`; found there, the recorded path follows); else the done job
+    (`artifacts.locate_artifact`), or another run's copy of it is (copied into `storage`); the
+    recorded path follows where it was found; else the done job
     that trains again to remake it, whatever is left of it removed. Raises
     `ArtifactDamagedError` for an artifact that no training made (an `sb3` demonstrator's)."""
     recorded = Path(model.artifact_path)
     try:
         _, found = locate_artifact(recorded, model.artifact_hash, storage)
     except ArtifactDamagedError as err:
+        if (copied := _copied_from_another_run(session, model, storage)) is not None:
+            log.info("model %s: its artifact copied from another run's to %s", model.id, copied)
+            model.artifact_path = str(copied)
+            return None
         maker = None if model.job_id is None else repo.get_job(session, model.job_id)
         if maker is None or not maker.kind.trains:
             raise ArtifactDamagedError(
@@ -380,6 +386,18 @@ def _remake_of(session: Session, model: Model, storage: Path, log: logging.Logge
         log.info("model %s: its artifact is at %s", model.id, found)
         model.artifact_path = str(found)
     return None
+
+
+def _copied_from_another_run(session: Session, model: Model, storage: Path) -> Path | None:
+    """`model`'s artifact written into `storage` from a whole copy that another model of the
+    same hash holds (a run that reused or remade it), or None where none does."""
+    stored = map(Path, repo.artifact_paths(session, model.artifact_hash))
+    try:
+        data = read_any_artifact(stored, model.artifact_hash)
+    except ArtifactDamagedError:
+        return None
+    content_path(storage, model.artifact_hash).unlink(missing_ok=True)  # a damaged one there
+    return write_artifact(storage, data, model.artifact_hash)
 
 
 @dataclass(frozen=True)

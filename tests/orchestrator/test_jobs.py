@@ -203,6 +203,43 @@ def test_a_moved_storage_folder_is_found_by_hash_and_nothing_trains_again(
     read_artifact(moved, digest)
 
 
+def test_a_model_lost_from_its_runs_folder_is_copied_from_another_runs_copy(
+    tmp_path: Path,
+) -> None:
+    """A run's folder gone while a later run that reused its trainings keeps copies of the same
+    bytes: the models its jobs need are copied back from those, checked against their hash, and
+    nothing trains again."""
+    config = tiny_config(iterations=3, candidates=2)
+    url, _, _ = _drive(tmp_path, config)
+    engine = make_engine(url)
+    reusing = create_run(engine, config)
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, reusing, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    assert coordinator.drive() == RunState.DONE and dispatcher.submissions == []  # all reused
+    with session_scope(engine) as session:
+        needing = session.scalars(
+            select(Job).where(Job.run_id == 1, Job.kind == JobKind.CANDIDATE, Job.iteration == 2)
+        ).first()
+        assert needing is not None
+        parent = session.get(Model, needing.spec["parent_model_id"])
+        assert parent is not None
+        digest, recorded = parent.artifact_hash, Path(parent.artifact_path)
+    for artifact in (tmp_path / "storage" / "run-1" / "models").iterdir():
+        artifact.unlink()
+    dispatcher = ScriptedDispatcher(engine, costs, report=report_costs, workers=3)
+    coordinator = Coordinator(
+        engine, 1, storage_root=tmp_path / "storage", dispatcher=dispatcher, poll_interval=0
+    )
+    coordinator.jobs.run([needing.id])  # done: it is trained again, as a remake of its model
+    assert [s.key for s in dispatcher.submissions] == [needing.id]  # its parent: copied
+    read_artifact(recorded, digest)  # back in run 1's own folder
+    with session_scope(engine) as session:
+        stored = session.get(Model, parent.id)
+        assert stored is not None and Path(stored.artifact_path) == recorded
+
+
 class SecondCandidateWithoutAModel(ScriptedDispatcher):
     """Iteration 0's candidate in slot 1 comes back from its training without a model; every
     other job as scripted (all of a wait's submissions come back in that one wait)."""
