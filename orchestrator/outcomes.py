@@ -196,10 +196,8 @@ class OutcomeWriter:
             else:
                 # Any stored copy of the same bytes will do: the first done job's run may be
                 # gone from this storage while a later run that reused it is not.
-                stored = [model_done.artifact_path]
-                stored += repo.artifact_paths(session, model_done.artifact_hash)
                 try:
-                    data = read_any_artifact(map(Path, stored), model_done.artifact_hash)
+                    data = _any_stored_copy(session, model_done.artifact_hash)
                 except ArtifactDamagedError as err:  # every copy gone, or no longer its hash
                     self.log.warning("job %s trains: its earlier artifact: %s", job.job_id, err)
                     return False
@@ -388,12 +386,18 @@ def _remake_of(session: Session, model: Model, storage: Path, log: logging.Logge
     return None
 
 
+def _any_stored_copy(session: Session, digest: str) -> bytes:
+    """The artifact of content hash `digest` from the first whole copy of it that any model
+    stored (in any run, its own path among them), the hash checked; `ArtifactDamagedError`
+    when none is whole."""
+    return read_any_artifact(map(Path, repo.artifact_paths(session, digest)), digest)
+
+
 def _copied_from_another_run(session: Session, model: Model, storage: Path) -> Path | None:
     """`model`'s artifact written into `storage` from a whole copy that another model of the
     same hash holds (a run that reused or remade it), or None where none does."""
-    stored = map(Path, repo.artifact_paths(session, model.artifact_hash))
     try:
-        data = read_any_artifact(stored, model.artifact_hash)
+        data = _any_stored_copy(session, model.artifact_hash)
     except ArtifactDamagedError:
         return None
     content_path(storage, model.artifact_hash).unlink(missing_ok=True)  # a damaged one there
