@@ -6,8 +6,8 @@ rotating order (so that drift in the machine's speed hits all alike):
 
 - ``sequential``: ``workers.training.evaluate(..., side_by_side=False)``, the evaluator before
   the side-by-side one;
-- ``side by side``: ``workers.training.evaluate(...)``, all episodes at once, one batched policy
-  call per step;
+- ``side by side``: ``workers.training.evaluate(...)``, the episodes side by side in groups of
+  ``GROUP_EPISODES``, one batched policy call per step of a group;
 - ``raw env``: ``gymnasium.make(env_id)`` (gymnasium's own wrappers), made, reset and stepped
   with the very actions of those episodes (recorded once);
 - ``project env``: the same replay on ``workers.envs.make(env_id)`` (the reward components).
@@ -21,18 +21,20 @@ first repeat also checks that the two evaluators give the same episodes.
     python bench/bench_eval.py --db minsub.db --run 1          # the run's result model
     python bench/bench_eval.py --model path/to/model.zip --episodes 20 --repeats 5
 
-``--groups 1,4,20``: the side-by-side evaluator in groups of that many episodes at a time, and
+``--groups 1,4,20``: the side-by-side loop in groups of that many episodes at a time, and
 the recorded actions replayed on project envs one after another and all in turn (no policy):
 what running envs side by side costs in the cache, against the policy calls it saves.
 
 ``--calls 1,5,20``: one policy call's CPU time on that many observations, in a tight loop (warm
 caches; the best of 3 x 2,000 calls): the policy's own cost, without the loop's cache effects.
 
-``--pairs N``: N pairs of (raw env, side by side) on the same episodes, the two of a pair run
-back to back (which goes first alternates), and the ratio within each pair: the machine's speed
-drifts by 20 to 30 % over minutes, far less within a pair's few seconds, so the pairs' median
-ratio is the figure that drift moves least (printed with its quartiles, the share of pairs at or
-under 1.3 and the ratio of the two medians).
+``--pairs N``: N rounds of (raw env, side by side) on the same episodes, run back to back (the
+order rotates), and the ratio within each round: the machine's speed drifts by 20 to 30 % over
+minutes, far less within a round's seconds, so the rounds' median ratio is the figure that drift
+moves least (printed with its quartiles, the share of rounds at or under 1.3 and the ratio of
+the two medians). ``evaluate`` runs its episodes side by side in groups of
+``workers.training.GROUP_EPISODES``; with ``--groups 5,20`` a round also runs the side-by-side
+loop in groups of each size, each against the same round's raw env.
 
 ``--check-stored``: re-evaluate every stored episode of the run's models with the side-by-side
 evaluator and compare it with the database, field for field (the stored jobs stay valid).
@@ -248,6 +250,20 @@ def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any
     return spent
 
 
+def in_groups(policy: BatchedPolicy, env_id: str, seeds: Sequence[int], size: int) -> float:
+    """CPU seconds to run the episodes side by side in groups of `size` (straight through
+    `rollouts`: `evaluate` groups by `GROUP_EPISODES` itself), envs made and closed per group."""
+    t = time.thread_time()
+    with single_thread():
+        for start in range(0, len(seeds), size):
+            group = [int(s) for s in seeds[start : start + size]]
+            envs = [make(env_id) for _ in group]
+            rollouts(policy, envs, env_id, group)
+            for env in envs:
+                env.close()
+    return time.thread_time() - t
+
+
 def bench_groups(
     loaded: LoadedModel, env_id: str, seeds: list[int], groups: list[int], repeats: int
 ) -> None:
@@ -255,17 +271,14 @@ def bench_groups(
     steps = sum(len(a) for a in actions)
     policy = BatchedPolicy(loaded)
 
-    def grouped(size: int) -> float:
-        t = time.thread_time()
-        for start in range(0, len(seeds), size):
-            evaluate(policy, env_id, seeds[start : start + size])
-        return time.thread_time() - t
-
     variants: list[tuple[str, Callable[[], float]]] = [
         ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
         ("replay, one after another", lambda: replay(lambda: make(env_id), seeds, actions)["step"]),
         ("replay, in turn", lambda: interleaved_replay(env_id, seeds, actions)),
-    ] + [(f"side by side, groups of {g}", lambda g=g: grouped(g)) for g in groups]
+    ] + [
+        (f"side by side, groups of {g}", lambda g=g: in_groups(policy, env_id, seeds, g))
+        for g in groups
+    ]
     samples: dict[str, list[float]] = {}
     for r in range(repeats):
         for name, run in variants[r % len(variants) :] + variants[: r % len(variants)]:
@@ -277,41 +290,42 @@ def bench_groups(
         print(f"  {name:<30} {per * 1e3:.4f} ms/step  {per / raw:.2f}x raw env")
 
 
-def bench_pairs(loaded: LoadedModel, env_id: str, seeds: list[int], pairs: int) -> None:
+def bench_pairs(
+    loaded: LoadedModel, env_id: str, seeds: list[int], pairs: int, groups: Sequence[int] = ()
+) -> None:
+    """`pairs` rounds of the raw env, `evaluate` (in groups of `GROUP_EPISODES`) and the
+    side-by-side loop in groups of each size of `groups`, back to back in a rotating order, and
+    each evaluator's ratio to the raw env of its own round."""
     actions = record_actions(loaded, env_id, seeds)
     steps = sum(len(a) for a in actions)
     policy = BatchedPolicy(loaded)
-
-    def raw() -> float:
-        return sum(replay(lambda: gym.make(env_id), seeds, actions).values())
-
-    def side_by_side() -> float:
-        return timed(lambda: evaluate(policy, env_id, seeds))[0]
-
-    raws, sides, ratios = [], [], []
+    variants: list[tuple[str, Callable[[], float]]] = [
+        ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
+        ("evaluate", lambda: timed(lambda: evaluate(policy, env_id, seeds))[0]),
+    ] + [(f"groups of {g}", lambda g=g: in_groups(policy, env_id, seeds, g)) for g in groups]
+    samples: dict[str, list[float]] = {name: [] for name, _ in variants}
     for n in range(pairs):
-        if n % 2:
-            side, base = side_by_side(), raw()
-        else:
-            base, side = raw(), side_by_side()
-        raws.append(base)
-        sides.append(side)
-        ratios.append(side / base)
-    q1, median, q3 = statistics.quantiles(ratios, n=4) if pairs > 1 else (ratios * 3)
-    under = sum(r <= 1.3 for r in ratios)
+        for name, run in variants[n % len(variants) :] + variants[: n % len(variants)]:
+            samples[name].append(run())
 
     def per_step(seconds: list[float]) -> str:
         ms = [t / steps * 1e3 for t in seconds]
         return f"median {statistics.median(ms):.4f} ms/step [{min(ms):.4f}, {max(ms):.4f}]"
 
-    print(
-        f"\n{env_id}: {len(seeds)} episodes, {steps} steps, {pairs} pairs\n"
-        f"  raw env      {per_step(raws)}\n"
-        f"  side by side {per_step(sides)}\n"
-        f"  ratio within a pair: median {median:.3f}, quartiles [{q1:.3f}, {q3:.3f}], "
-        f"min {min(ratios):.3f}, max {max(ratios):.3f}; {under} of {pairs} at or under 1.3\n"
-        f"  ratio of the medians {statistics.median(sides) / statistics.median(raws):.3f}"
-    )
+    raws = samples["raw env"]
+    print(f"\n{env_id}: {len(seeds)} episodes, {steps} steps, {pairs} rounds")
+    print(f"  raw env        {per_step(raws)}")
+    for name, _ in variants[1:]:
+        ratios = [t / base for t, base in zip(samples[name], raws, strict=True)]
+        q1, median, q3 = statistics.quantiles(ratios, n=4) if pairs > 1 else (ratios * 3)
+        under = sum(r <= 1.3 for r in ratios)
+        print(
+            f"  {name:<14} {per_step(samples[name])}\n"
+            f"    ratio to its round's raw env: median {median:.3f}, quartiles [{q1:.3f}, "
+            f"{q3:.3f}], min {min(ratios):.3f}, max {max(ratios):.3f}; {under} of {pairs} at "
+            f"or under 1.3; ratio of the medians "
+            f"{statistics.median(samples[name]) / statistics.median(raws):.3f}"
+        )
 
 
 def bench_calls(loaded: LoadedModel, sizes: list[int]) -> None:
@@ -383,7 +397,9 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--groups", help="comma-separated group sizes (see the docstring)")
     parser.add_argument("--calls", help="comma-separated batch sizes (see the docstring)")
-    parser.add_argument("--pairs", type=int, help="pairs of (raw env, side by side)")
+    parser.add_argument(
+        "--pairs", type=int, help="rounds of (raw env, side by side [in each of --groups])"
+    )
     parser.add_argument("--check-stored", action="store_true")
     args = parser.parse_args()
     if args.check_stored:
@@ -403,10 +419,10 @@ def main() -> int:
         bench_calls(loaded, [int(n) for n in args.calls.split(",")])
         return 0
     for env_id in args.env_ids:
+        sizes = [int(g) for g in args.groups.split(",")] if args.groups else []
         if args.pairs:
-            bench_pairs(loaded, env_id, seeds, args.pairs)
-        elif args.groups:
-            sizes = [int(g) for g in args.groups.split(",")]
+            bench_pairs(loaded, env_id, seeds, args.pairs, sizes)
+        elif sizes:
             bench_groups(loaded, env_id, seeds, sizes, args.repeats)
         else:
             print_report(bench_env(loaded, env_id, seeds, args.repeats), args.repeats)

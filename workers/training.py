@@ -57,10 +57,11 @@ from workers.model_bytes import (
 )
 from workers.model_bytes import read_parameters as _read_parameters
 from workers.outcome import JobResult, TaskOutcome
-from workers.rollout import EpisodeRecord, rollout, rollouts
+from workers.rollout import EpisodeRecord, Rollout, rollout, rollouts
 from workers.specs import JobSpec, TrainSpec, training_versions
 
 __all__ = [
+    "GROUP_EPISODES",
     "Built",
     "EpisodeRecord",
     "JobResult",
@@ -69,6 +70,7 @@ __all__ = [
     "TrainOutput",
     "TrainSpec",
     "build_model",
+    "episode_groups",
     "evaluate",
     "run_job",
     "single_thread",
@@ -274,6 +276,29 @@ def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput
     )
 
 
+GROUP_EPISODES = 5
+"""At most this many episodes of an `evaluate` call run side by side at a time. Fewer worlds
+in turn take less of the cache per step, and each policy call still serves several rows: on
+2026-12-25, each against the raw env of its own round, groups of 5 cost 1.33x the raw step
+and groups of 20 1.53x (median of 16 rounds), groups of 4 1.29x and of 20 1.55x (40 rounds;
+docs/BENCHMARKS.md, "Groups of five"). The grouping cannot change an episode: each is a
+function of its env, seed and the policy's row-exact actions."""
+
+
+def episode_groups(seeds: Sequence[int], most: int = GROUP_EPISODES) -> list[list[int]]:
+    """`seeds` in order, cut into the fewest groups of at most `most`, of sizes as equal as can
+    be (20 -> 4 x 5; 7 -> 4 + 3; a selection round's 5 -> one group)."""
+    seeds = [int(s) for s in seeds]
+    count = -(-len(seeds) // most)
+    size, extra = divmod(len(seeds), count) if count else (0, 0)
+    groups, start = [], 0
+    for i in range(count):
+        end = start + size + (i < extra)
+        groups.append(seeds[start:end])
+        start = end
+    return groups
+
+
 def evaluate(
     model: bytes | LoadedModel | BatchedPolicy,
     env_id: str,
@@ -288,34 +313,38 @@ def evaluate(
     before it (seed 20 returned 257.6 alone and -29.2 after seeds 18 and 19). With one env per
     episode an episode is a function of (model, env, seed) only, whatever chunk it runs in.
 
-    The episodes run side by side, one batched policy call per step (`workers.rollout.rollouts`
-    with a `BatchedPolicy`); ``side_by_side=False`` runs them one after another with
-    ``predict`` per step, the evaluator before it, which gives the same episodes bit for bit."""
+    The episodes run side by side in groups of at most `GROUP_EPISODES` (`episode_groups`), one
+    batched policy call per step of a group (`workers.rollout.rollouts` with a `BatchedPolicy`);
+    ``side_by_side=False`` runs them one after another with ``predict`` per step, the evaluator
+    before it, which gives the same episodes bit for bit."""
     if isinstance(model, BatchedPolicy):
         loaded = model.loaded
     else:
         loaded = model if isinstance(model, LoadedModel) else load_model(model)
     adapter_for(env_id)  # a clear ValueError for an unknown env id
-    envs: list[Any] = []
+    policy: BatchedPolicy | None = None
+    if side_by_side:
+        policy = model if isinstance(model, BatchedPolicy) else BatchedPolicy(loaded)
+    done: list[Rollout] = []
     with single_thread():
-        try:
-            for _ in seeds:
-                envs.append(env := make(env_id))
-                expected = loaded.model.observation_space.shape
-                if env.observation_space.shape != expected:
-                    raise ValueError(
-                        f"env_id: {env_id!r} observations have shape "
-                        f"{env.observation_space.shape}, the model expects {expected}"
-                    )
-            if side_by_side:
-                policy = model if isinstance(model, BatchedPolicy) else BatchedPolicy(loaded)
-                done = rollouts(policy, envs, env_id, [int(s) for s in seeds])
-            else:
-                pairs = zip(envs, seeds, strict=True)
-                done = [rollout(loaded.act, e, env_id, int(s)) for e, s in pairs]
-        finally:
-            for env in envs:
-                env.close()
+        for group in episode_groups(seeds) if side_by_side else [[int(s)] for s in seeds]:
+            envs: list[Any] = []
+            try:
+                for _ in group:
+                    envs.append(env := make(env_id))
+                    expected = loaded.model.observation_space.shape
+                    if env.observation_space.shape != expected:
+                        raise ValueError(
+                            f"env_id: {env_id!r} observations have shape "
+                            f"{env.observation_space.shape}, the model expects {expected}"
+                        )
+                if policy is not None:
+                    done += rollouts(policy, envs, env_id, group)
+                else:
+                    done.append(rollout(loaded.act, envs[0], env_id, group[0]))
+            finally:
+                for env in envs:
+                    env.close()
     return [r.record for r in done]
 
 

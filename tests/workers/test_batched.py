@@ -9,9 +9,11 @@ import torch
 from torch.nn import functional as F
 
 from workers.batched import BatchedPolicy, RowExactLinear, batched_width, row_exact_linear
+from workers.envs import make
 from workers.learners import OFF_POLICY
 from workers.model_bytes import load_model
-from workers.training import TrainSpec, evaluate, train
+from workers.rollout import rollouts
+from workers.training import GROUP_EPISODES, TrainSpec, episode_groups, evaluate, train
 
 CURSOR = "minsub/CursorPointing-v0"
 
@@ -76,6 +78,36 @@ def test_side_by_side_episodes_are_the_sequential_ones_on_the_cursor(cursor_mode
     side_by_side = evaluate(policy, CURSOR, seeds)
     assert side_by_side == evaluate(cursor_model, CURSOR, seeds, side_by_side=False)
     assert len({e.length for e in side_by_side}) > 1  # episodes drop out at different steps
+
+
+def test_the_groups_an_evaluation_runs_in_change_no_episode(cursor_model: bytes) -> None:
+    """`evaluate` runs its episodes in groups (`GROUP_EPISODES`); all of them side by side at once
+    gives the same records."""
+    policy = BatchedPolicy(load_model(cursor_model))
+    seeds = list(range(40, 40 + 3 * GROUP_EPISODES + 1))
+    assert len(episode_groups(seeds)) > 1
+    at_once = [r.record for r in rollouts(policy, [make(CURSOR) for _ in seeds], CURSOR, seeds)]
+    assert evaluate(policy, CURSOR, seeds) == at_once
+
+
+@pytest.mark.parametrize(
+    ("count", "most", "sizes"),
+    [
+        (20, 5, [5, 5, 5, 5]),
+        (7, 5, [4, 3]),
+        (5, 5, [5]),
+        (1, 5, [1]),
+        (0, 5, []),
+        (11, 4, [4, 4, 3]),
+    ],
+)
+def test_episode_groups_are_the_fewest_of_near_equal_size(
+    count: int, most: int, sizes: list[int]
+) -> None:
+    seeds = list(range(100, 100 + count))
+    groups = episode_groups(seeds, most)
+    assert [len(g) for g in groups] == sizes
+    assert [s for g in groups for s in g] == seeds  # in order, each once
 
 
 def test_a_policy_whose_batch_differs_from_predict_falls_back(
