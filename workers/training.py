@@ -277,12 +277,11 @@ def train(spec: TrainSpec, *, progress: ProgressFn | None = None) -> TrainOutput
 
 
 GROUP_EPISODES = 5
-"""At most this many episodes of an `evaluate` call run side by side at a time. Fewer worlds
-in turn take less of the cache per step, and each policy call still serves several rows: on
-2026-12-25, each against the raw env of its own round, groups of 5 cost 1.33x the raw step
-and groups of 20 1.53x (median of 16 rounds), groups of 4 1.29x and of 20 1.55x (40 rounds;
-docs/BENCHMARKS.md, "Groups of five"). The grouping cannot change an episode: each is a
-function of its env, seed and the policy's row-exact actions."""
+"""At most this many episodes of an `evaluate` call run side by side at a time: fewer worlds in
+turn take less of the cache per step, while each policy call still serves several rows
+(docs/DESIGN-NOTES.md, "Evaluation side by side"; the measurements in docs/BENCHMARKS.md,
+"Groups of five"). The grouping cannot change an episode: each is a function of its env, its
+seed and the policy's row-exact actions."""
 
 
 def episode_groups(seeds: Sequence[int], most: int = GROUP_EPISODES) -> list[list[int]]:
