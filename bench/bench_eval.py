@@ -251,17 +251,8 @@ def interleaved_replay(env_id: str, seeds: Sequence[int], actions: list[list[Any
 
 
 def in_groups(policy: BatchedPolicy, env_id: str, seeds: Sequence[int], size: int) -> float:
-    """CPU seconds to run the episodes side by side in groups of `size` (straight through
-    `rollouts`: `evaluate` groups by `GROUP_EPISODES` itself), envs made and closed per group."""
-    t = time.thread_time()
-    with single_thread():
-        for start in range(0, len(seeds), size):
-            group = [int(s) for s in seeds[start : start + size]]
-            envs = [make(env_id) for _ in group]
-            rollouts(policy, envs, env_id, group)
-            for env in envs:
-                env.close()
-    return time.thread_time() - t
+    """CPU seconds of `evaluate` with its episodes side by side in groups of at most `size`."""
+    return timed(lambda: evaluate(policy, env_id, seeds, group_episodes=size))[0]
 
 
 def bench_groups(

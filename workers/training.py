@@ -287,6 +287,8 @@ seed and the policy's row-exact actions."""
 def episode_groups(seeds: Sequence[int], most: int = GROUP_EPISODES) -> list[list[int]]:
     """`seeds` in order, cut into the fewest groups of at most `most`, of sizes as equal as can
     be (20 -> 4 x 5; 7 -> 4 + 3; a selection round's 5 -> one group)."""
+    if most < 1:
+        raise ValueError(f"group_episodes: at least 1 episode a group, not {most}")
     seeds = [int(s) for s in seeds]
     count = -(-len(seeds) // most)
     size, extra = divmod(len(seeds), count) if count else (0, 0)
@@ -304,6 +306,7 @@ def evaluate(
     seeds: Sequence[int],
     *,
     side_by_side: bool = True,
+    group_episodes: int = GROUP_EPISODES,
 ) -> list[EpisodeRecord]:
     """One deterministic episode per seed on `env_id` (the env's own reward, all components).
 
@@ -312,7 +315,7 @@ def evaluate(
     before it (seed 20 returned 257.6 alone and -29.2 after seeds 18 and 19). With one env per
     episode an episode is a function of (model, env, seed) only, whatever chunk it runs in.
 
-    The episodes run side by side in groups of at most `GROUP_EPISODES` (`episode_groups`), one
+    The episodes run side by side in groups of at most `group_episodes` (`episode_groups`), one
     batched policy call per step of a group (`workers.rollout.rollouts` with a `BatchedPolicy`);
     ``side_by_side=False`` runs them one after another with ``predict`` per step, the evaluator
     before it, which gives the same episodes bit for bit."""
@@ -326,7 +329,8 @@ def evaluate(
         policy = model if isinstance(model, BatchedPolicy) else BatchedPolicy(loaded)
     done: list[Rollout] = []
     with single_thread():
-        for group in episode_groups(seeds) if side_by_side else [[int(s)] for s in seeds]:
+        most = group_episodes if side_by_side else 1
+        for group in episode_groups(seeds, most):
             envs: list[Any] = []
             try:
                 for _ in group:

@@ -110,6 +110,11 @@ def test_episode_groups_are_the_fewest_of_near_equal_size(
     assert [s for g in groups for s in g] == seeds  # in order, each once
 
 
+def test_episode_groups_refuse_groups_of_no_episode() -> None:
+    with pytest.raises(ValueError, match="group_episodes"):
+        episode_groups([1, 2, 3], 0)
+
+
 def test_a_policy_whose_batch_differs_from_predict_falls_back(
     cursor_model: bytes, monkeypatch: pytest.MonkeyPatch
 ) -> None:
