@@ -124,6 +124,11 @@ def replay(
     return spent
 
 
+def raw_env_seconds(env_id: str, seeds: Sequence[int], actions: list[list[Any]]) -> float:
+    """CPU seconds of `replay` on ``gymnasium.make(env_id)``: the raw env, all its parts."""
+    return sum(replay(lambda: gym.make(env_id), seeds, actions).values())
+
+
 def policy_seconds(
     act: Callable[[np.ndarray], np.ndarray], env_id: str, seeds: Sequence[int], side_by_side: bool
 ) -> float:
@@ -172,7 +177,7 @@ def bench_env(loaded: LoadedModel, env_id: str, seeds: list[int], repeats: int) 
     variants: list[tuple[str, Callable[[], float]]] = [
         ("sequential", lambda: timed(sequential)[0]),
         ("side by side", lambda: timed(side_by_side)[0]),
-        ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
+        ("raw env", lambda: raw_env_seconds(env_id, seeds, actions)),
         ("project env", lambda: sum(replay(lambda: make(env_id), seeds, actions).values())),
     ]
     parts: dict[str, list[float]] = {}
@@ -263,7 +268,7 @@ def bench_groups(
     policy = BatchedPolicy(loaded)
 
     variants: list[tuple[str, Callable[[], float]]] = [
-        ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
+        ("raw env", lambda: raw_env_seconds(env_id, seeds, actions)),
         ("replay, one after another", lambda: replay(lambda: make(env_id), seeds, actions)["step"]),
         ("replay, in turn", lambda: interleaved_replay(env_id, seeds, actions)),
     ] + [
@@ -291,7 +296,7 @@ def bench_pairs(
     steps = sum(len(a) for a in actions)
     policy = BatchedPolicy(loaded)
     variants: list[tuple[str, Callable[[], float]]] = [
-        ("raw env", lambda: sum(replay(lambda: gym.make(env_id), seeds, actions).values())),
+        ("raw env", lambda: raw_env_seconds(env_id, seeds, actions)),
         ("evaluate", lambda: timed(lambda: evaluate(policy, env_id, seeds))[0]),
     ] + [(f"groups of {g}", lambda g=g: in_groups(policy, env_id, seeds, g)) for g in groups]
     samples: dict[str, list[float]] = {name: [] for name, _ in variants}
